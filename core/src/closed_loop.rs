@@ -1,0 +1,195 @@
+//! The synthesized model `z = (x, u)`: `ẋ = h(x, u)`, `u̇ = BarrierNet(x, u, y)` (dCBF) or
+//! `u̇ = y` (plain neural ODE), integrated period by period and audited every `sample_dt`.
+
+use crate::barrier::Barrier;
+use crate::filter::{ControlBounds, DcbfFilter, FilterError};
+use crate::hocbf::RowSource;
+use crate::integrator::{IntegrateError, Integrator, OdeRhs, Stats};
+use crate::qp::QpStatus;
+use crate::reference::Reference;
+use crate::system::ControlSystem;
+use thiserror::Error;
+
+/// Why an episode stopped.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum EpisodeError {
+    /// The filter rejected its input.
+    #[error("filter at t = {t}: {source}")]
+    Filter {
+        /// When.
+        t: f64,
+        /// Why.
+        source: FilterError,
+    },
+    /// The integrator failed.
+    #[error("integrator: {0}")]
+    Integrate(#[from] IntegrateError),
+}
+
+/// The right-hand side of the synthesized model.
+#[derive(Debug)]
+pub struct Synthesized<'a, Sys, R, Ref> {
+    system: &'a Sys,
+    filter: Option<&'a mut DcbfFilter<R>>,
+    reference: &'a mut Ref,
+    y: Vec<f64>,
+    /// Right-hand-side evaluations whose QP had to be relaxed.
+    pub relaxed_evals: usize,
+    /// Largest slack of those relaxations.
+    pub max_slack: f64,
+    /// The first filter error, if any (the state derivative is then NaN and the integrator stops).
+    pub error: Option<(f64, FilterError)>,
+}
+
+impl<'a, Sys: ControlSystem, R: RowSource, Ref: Reference> Synthesized<'a, Sys, R, Ref> {
+    /// The dCBF model when `filter` is given, the plain neural ODE `u̇ = y` otherwise.
+    pub fn new(
+        system: &'a Sys,
+        filter: Option<&'a mut DcbfFilter<R>>,
+        reference: &'a mut Ref,
+    ) -> Self {
+        let nu = system.nu();
+        Self {
+            system,
+            filter,
+            reference,
+            y: vec![0.0; nu],
+            relaxed_evals: 0,
+            max_slack: 0.0,
+            error: None,
+        }
+    }
+}
+
+impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_, Sys, R, Ref> {
+    fn dim(&self) -> usize {
+        self.system.nx() + self.system.nu()
+    }
+
+    fn rhs(&mut self, t: f64, z: &[f64], dz: &mut [f64]) {
+        let nx = self.system.nx();
+        let (x, u) = z.split_at(nx);
+        self.reference.y(t, x, u, &mut self.y);
+        let (dx, du) = dz.split_at_mut(nx);
+        self.system.h(x, u, dx);
+        match self.filter.as_deref_mut() {
+            None => du.copy_from_slice(&self.y),
+            Some(f) => match f.filter(x, u, t, &self.y) {
+                Ok(()) => {
+                    du.copy_from_slice(&f.solution.yhat);
+                    if let QpStatus::Relaxed { slack } = f.solution.status {
+                        self.relaxed_evals += 1;
+                        self.max_slack = self.max_slack.max(slack);
+                    }
+                }
+                Err(e) => {
+                    if self.error.is_none() {
+                        self.error = Some((t, e));
+                    }
+                    dz.fill(f64::NAN);
+                }
+            },
+        }
+    }
+}
+
+/// What an audited episode found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    /// Smallest `b` over every barrier and every sample.
+    pub min_b: f64,
+    /// When it occurred.
+    pub min_b_time: f64,
+    /// Largest distance of `u` outside its bounds over the samples (0 if always inside).
+    pub max_bound_violation: f64,
+    /// Right-hand-side evaluations with a relaxed QP.
+    pub relaxed_evals: usize,
+    /// Largest slack of those.
+    pub max_slack: f64,
+    /// Number of audited samples.
+    pub samples: usize,
+    /// Integrator statistics summed over the periods.
+    pub stats: Stats,
+    /// `z = (x, u)` at the end.
+    pub final_state: Vec<f64>,
+}
+
+/// The timing and audit grid of an episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeGrid {
+    /// Start time, s.
+    pub t0: f64,
+    /// Control period, s (0.1).
+    pub dt: f64,
+    /// Number of periods (100).
+    pub periods: usize,
+    /// Audit spacing, s (0.01).
+    pub sample_dt: f64,
+}
+
+/// Runs `grid.periods` periods of the synthesized model from `z0 = (x0, u0)`, auditing `b` of
+/// every barrier and the control bounds at every sample.
+pub fn run_episode<Sys, R, Ref, B>(
+    system: &Sys,
+    filter: Option<&mut DcbfFilter<R>>,
+    reference: &mut Ref,
+    barriers: &[B],
+    bounds: &ControlBounds,
+    z0: &[f64],
+    grid: EpisodeGrid,
+    integrator: &mut Integrator,
+) -> Result<EpisodeSummary, EpisodeError>
+where
+    Sys: ControlSystem,
+    R: RowSource,
+    Ref: Reference,
+    B: Barrier,
+{
+    let nx = system.nx();
+    let mut z = z0.to_vec();
+    let mut summary = EpisodeSummary {
+        min_b: f64::INFINITY,
+        min_b_time: grid.t0,
+        max_bound_violation: 0.0,
+        relaxed_evals: 0,
+        max_slack: 0.0,
+        samples: 0,
+        stats: Stats::default(),
+        final_state: Vec::new(),
+    };
+    let mut model = Synthesized::new(system, filter, reference);
+    for k in 0..grid.periods {
+        let t0 = grid.t0 + k as f64 * grid.dt;
+        let t1 = grid.t0 + (k + 1) as f64 * grid.dt;
+        {
+            let (x, u) = z.split_at(nx);
+            model.reference.begin_period(t0, x, u);
+        }
+        let mut audit = |t: f64, zs: &[f64]| {
+            // The first sample of a period repeats the last of the previous one.
+            if k > 0 && t == t0 {
+                return;
+            }
+            summary.samples += 1;
+            for b in barriers {
+                let v = b.b(&zs[..nx], &t);
+                if v < summary.min_b {
+                    summary.min_b = v;
+                    summary.min_b_time = t;
+                }
+            }
+            summary.max_bound_violation =
+                summary.max_bound_violation.max(bounds.violation(&zs[nx..]));
+        };
+        let result =
+            integrator.integrate(&mut model, t0, t1, &mut z, Some(grid.sample_dt), &mut audit);
+        if let Some((t, source)) = model.error.take() {
+            return Err(EpisodeError::Filter { t, source });
+        }
+        summary.stats += result?;
+    }
+    summary.relaxed_evals = model.relaxed_evals;
+    summary.max_slack = model.max_slack;
+    summary.final_state = z;
+    Ok(summary)
+}

@@ -1,0 +1,135 @@
+//! The dCBF safety filter (BarrierNet, paper eq. (8)):
+//!
+//! `u̇* = argmin ½|ŷ − y|²_H  s.t.  a_k · ŷ + c_k ≥ 0 (one row per barrier),
+//!  ŷ + k(u − u_min) ≥ 0,  −ŷ + k(u_max − u) ≥ 0`.
+//!
+//! The dCBF rows come from a [`RowSource`], the QP from [`crate::qp`]. Infeasible problems are
+//! answered with the relaxed solution (minimum slack on the dCBF rows, control bounds kept) and a
+//! status that says so.
+
+use crate::hocbf::{DcbfRow, HocbfError, HocbfParams, RowSource};
+use crate::qp::{DenseQp, QpError, QpProblem, QpSolution, QpSolver, RowKind};
+use thiserror::Error;
+
+/// Why the filter could not produce a control rate.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum FilterError {
+    /// Bad input to the HOCBF chain.
+    #[error("HOCBF chain: {0}")]
+    Hocbf(#[from] HocbfError),
+    /// Bad input to, or failure of, the QP.
+    #[error("QP: {0}")]
+    Qp(#[from] QpError),
+    /// The reference has the wrong length or is not finite.
+    #[error("reference y: {0}")]
+    Reference(String),
+}
+
+/// Box bounds `u_min ≤ u ≤ u_max` enforced as first-order CBFs on `u` with gain `k`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControlBounds {
+    /// `u_min`, one per control.
+    pub lower: Vec<f64>,
+    /// `u_max`, one per control.
+    pub upper: Vec<f64>,
+    /// `k > 0`, 1/s.
+    pub gain: f64,
+}
+
+impl ControlBounds {
+    /// How far `u` lies outside the box (0 inside).
+    pub fn violation(&self, u: &[f64]) -> f64 {
+        u.iter()
+            .zip(self.lower.iter().zip(&self.upper))
+            .map(|(&v, (&lo, &hi))| (lo - v).max(v - hi).max(0.0))
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The safety filter: dCBF rows plus control-bound rows, solved by the exact dense QP.
+#[derive(Debug)]
+pub struct DcbfFilter<R> {
+    /// Where the dCBF rows come from.
+    pub rows: R,
+    /// The control bounds.
+    pub bounds: ControlBounds,
+    /// The chain's gains.
+    pub params: HocbfParams,
+    /// Diagonal of `H` (one per control).
+    pub weights: Vec<f64>,
+    qp: DenseQp,
+    g: Vec<f64>,
+    h: Vec<f64>,
+    kinds: Vec<RowKind>,
+    row: DcbfRow,
+    /// The dCBF rows of the last call (one per barrier).
+    pub last_rows: Vec<DcbfRow>,
+    /// The QP solution of the last call.
+    pub solution: QpSolution,
+}
+
+impl<R: RowSource> DcbfFilter<R> {
+    /// A filter over `rows` with unit weights.
+    pub fn new(rows: R, bounds: ControlBounds, params: HocbfParams) -> Self {
+        let nu = rows.nu();
+        Self {
+            rows,
+            bounds,
+            params,
+            weights: vec![1.0; nu],
+            qp: DenseQp::new(),
+            g: Vec::new(),
+            h: Vec::new(),
+            kinds: Vec::new(),
+            row: DcbfRow::default(),
+            last_rows: Vec::new(),
+            solution: QpSolution::default(),
+        }
+    }
+
+    /// Filters the reference `y` at `(x, u, t)`; the result is in [`Self::solution`] (`yhat` is
+    /// `u̇*`, `status` says whether the dCBF rows had to be relaxed).
+    pub fn filter(&mut self, x: &[f64], u: &[f64], t: f64, y: &[f64]) -> Result<(), FilterError> {
+        let nu = self.rows.nu();
+        if y.len() != nu || y.iter().any(|v| !v.is_finite()) {
+            return Err(FilterError::Reference(format!(
+                "expected {nu} finite numbers, got {y:?}"
+            )));
+        }
+        let nb = self.rows.n_rows();
+        self.g.clear();
+        self.h.clear();
+        self.kinds.clear();
+        self.last_rows.resize(nb, DcbfRow::default());
+        for k in 0..nb {
+            self.rows.row(k, &self.params, x, u, t, &mut self.row)?;
+            // a·ŷ + c ≥ 0  ⇔  −a·ŷ ≤ c
+            self.g.extend(self.row.a.iter().map(|a| -a));
+            self.h.push(self.row.c);
+            self.kinds.push(RowKind::Safety);
+            self.last_rows[k].clone_from(&self.row);
+        }
+        let kb = self.bounds.gain;
+        for i in 0..nu {
+            // ŷ_i ≤ k (u_max − u_i)  and  −ŷ_i ≤ k (u_i − u_min)
+            for (sign, rhs) in [
+                (1.0, kb * (self.bounds.upper[i] - u[i])),
+                (-1.0, kb * (u[i] - self.bounds.lower[i])),
+            ] {
+                self.g
+                    .extend((0..nu).map(|j| if j == i { sign } else { 0.0 }));
+                self.h.push(rhs);
+                self.kinds.push(RowKind::Hard);
+            }
+        }
+        let problem = QpProblem {
+            weights: &self.weights,
+            y,
+            g: &self.g,
+            h: &self.h,
+            kinds: &self.kinds,
+        };
+        self.qp.solve(&problem, &mut self.solution)?;
+        Ok(())
+    }
+}

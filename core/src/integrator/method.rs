@@ -1,0 +1,54 @@
+//! The integration method as data.
+
+use super::error::IntegrateError;
+use super::options::Dopri5Options;
+
+/// Which integrator to run. `substeps` is the number of equal fixed steps
+/// per call of [`crate::integrator::Integrator::integrate`], ≥ 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Method {
+    /// Adaptive Dormand–Prince 5(4) with dense output (HNW I, §II.4–II.6).
+    Dopri5(Dopri5Options),
+    /// Classical RK4 with `substeps` equal steps; cubic Hermite dense output.
+    Rk4 {
+        /// Number of equal steps per call, ≥ 1.
+        substeps: usize,
+    },
+    /// Explicit Euler with `substeps` equal steps; linear dense output.
+    Euler {
+        /// Number of equal steps per call, ≥ 1.
+        substeps: usize,
+    },
+    /// 4th-order Adams–Bashforth–Moulton PECE with `substeps` equal steps,
+    /// the first three of each call done with classical RK4 (the history is
+    /// not carried across calls); cubic Hermite dense output.
+    ///
+    /// This corresponds to torchdiffeq's `fixed_adams` bootstrapping; with
+    /// `substeps ≤ 3` only RK4 steps are taken, so `substeps = 1` is exactly
+    /// one RK4 step, as in torchdiffeq. Unlike torchdiffeq's `fixed_adams`
+    /// (which raises the order up to 12 as history accumulates and iterates
+    /// the corrector to convergence) the order stays 4 and the corrector is
+    /// applied once.
+    AdamsBashforthMoulton {
+        /// Number of equal steps per call, ≥ 1.
+        substeps: usize,
+    },
+}
+
+impl Method {
+    /// Checks the options of the method.
+    pub fn validate(&self) -> Result<(), IntegrateError> {
+        match self {
+            Self::Dopri5(options) => options.validate(),
+            Self::Rk4 { substeps }
+            | Self::Euler { substeps }
+            | Self::AdamsBashforthMoulton { substeps } => {
+                if *substeps == 0 {
+                    Err(IntegrateError::invalid("substeps must be >= 1"))
+                } else {
+                    Ok(())
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,100 @@
+//! Built-in references `y` (the rate the policy asks for) for testing the filter alone.
+
+use crate::obstacle::Obstacle;
+use crate::rng::SimRng;
+
+/// Produces the reference control rate `y` that the filter corrects.
+pub trait Reference {
+    /// Called at the start of each control period (the observation is taken then).
+    fn begin_period(&mut self, _t: f64, _x: &[f64], _u: &[f64]) {}
+    /// The reference `y` at `(t, x, u)` inside the period.
+    fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]);
+}
+
+/// Holds the controls: `y = 0`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ZeroReference;
+
+impl Reference for ZeroReference {
+    fn y(&mut self, _t: f64, _x: &[f64], _u: &[f64], out: &mut [f64]) {
+        out.fill(0.0);
+    }
+}
+
+/// Drives the ego at the obstacle with full authority: steer toward the obstacle's centre and
+/// accelerate flat out, with a rate `y = gain · (u_target − u)` far above what the bounds allow.
+#[derive(Clone, Debug)]
+pub struct AdversarialReference {
+    /// The obstacle to aim at.
+    pub obstacle: Obstacle,
+    /// Control bounds `(δ_max, a_max)` the targets saturate at.
+    pub u_max: [f64; 2],
+    /// Rate gain, 1/s (10).
+    pub gain: f64,
+}
+
+impl AdversarialReference {
+    /// Aims at `obstacle` with the bounds `u_max`.
+    pub fn new(obstacle: Obstacle, u_max: [f64; 2]) -> Self {
+        Self {
+            obstacle,
+            u_max,
+            gain: 10.0,
+        }
+    }
+}
+
+impl Reference for AdversarialReference {
+    fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let (ox, oy) = self.obstacle.centre_at(t);
+        let bearing = (oy - x[1]).atan2(ox - x[0]);
+        let err = (bearing - x[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        let delta_target = (4.0 * err).clamp(-self.u_max[0], self.u_max[0]);
+        out[0] = self.gain * (delta_target - u[0]);
+        out[1] = self.gain * (self.u_max[1] - u[1]);
+    }
+}
+
+/// Seeded noise: a fresh uniform `y ∈ [−scale, scale]` each period, held over the period.
+#[derive(Clone, Debug)]
+pub struct RandomReference {
+    rng: SimRng,
+    /// Half-width of the draw per control.
+    pub scale: Vec<f64>,
+    current: Vec<f64>,
+}
+
+impl RandomReference {
+    /// Draws from `seed` with half-widths `scale`.
+    pub fn new(seed: u64, scale: Vec<f64>) -> Self {
+        let n = scale.len();
+        Self {
+            rng: SimRng::new(seed),
+            scale,
+            current: vec![0.0; n],
+        }
+    }
+}
+
+impl Reference for RandomReference {
+    fn begin_period(&mut self, _t: f64, _x: &[f64], _u: &[f64]) {
+        for (c, s) in self.current.iter_mut().zip(&self.scale) {
+            *c = self.rng.uniform(-s, *s);
+        }
+    }
+
+    fn y(&mut self, _t: f64, _x: &[f64], _u: &[f64], out: &mut [f64]) {
+        out.copy_from_slice(&self.current);
+    }
+}
+
+impl<R: Reference + ?Sized> Reference for Box<R> {
+    fn begin_period(&mut self, t: f64, x: &[f64], u: &[f64]) {
+        (**self).begin_period(t, x, u);
+    }
+
+    fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        (**self).y(t, x, u, out);
+    }
+}

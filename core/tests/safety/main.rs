@@ -1,0 +1,8 @@
+//! dcbf-core's integration tests, one module per concern. Every test runs natively and, through
+//! `wasm-bindgen-test`, under wasm32 in Node.
+
+mod closed_loop;
+mod common;
+mod hocbf;
+mod integrator;
+mod qp;

@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Idempotent set-up of everything the tests need beyond the Rust toolchain:
+#  - the wasm32-unknown-unknown target,
+#  - wasm-bindgen-cli at exactly the version of the wasm-bindgen crate in Cargo.lock.
+# Safe to run again: each step checks first and does nothing when already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
+  echo "setup: adding the wasm32-unknown-unknown target"
+  rustup target add wasm32-unknown-unknown
+fi
+
+for component in rustfmt clippy; do
+  if ! rustup component list --installed | grep -q "^${component}"; then
+    echo "setup: adding ${component}"
+    rustup component add "${component}"
+  fi
+done
+
+# The version the workspace locks (the CLI must match the crate exactly).
+if [ ! -f Cargo.lock ]; then
+  cargo generate-lockfile
+fi
+want=$(awk '/^name = "wasm-bindgen"$/ { getline; gsub(/version = |"/, ""); print; exit }' Cargo.lock)
+if [ -z "${want}" ]; then
+  echo "setup: could not read the wasm-bindgen version from Cargo.lock" >&2
+  exit 1
+fi
+have=$(wasm-bindgen --version 2>/dev/null | awk '{ print $2 }' || true)
+if [ "${have}" != "${want}" ]; then
+  echo "setup: installing wasm-bindgen-cli ${want} (found '${have:-none}'); this takes a few minutes"
+  # --locked can fail when the registry lacks the newest lock-file versions; the version pin is
+  # what matters here.
+  cargo install wasm-bindgen-cli --version "${want}" --force
+fi
+if ! command -v node >/dev/null 2>&1; then
+  echo "setup: Node.js is required for the wasm tests (apt-get install nodejs)" >&2
+  exit 1
+fi
+echo "setup: ok (wasm-bindgen ${want}, $(node --version))"

@@ -1,0 +1,33 @@
+//! The dcbf command line, as a library so that end-to-end tests can drive it in-process.
+
+mod audit;
+
+pub use audit::AuditArgs;
+
+use clap::{Parser, Subcommand};
+use std::io::Write;
+
+/// Safe neural control for non-affine systems: differentiable high-order CBFs.
+#[derive(Debug, Parser)]
+#[command(name = "trainer", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the dCBF safety filter (or no filter) in closed loop on seeded starts with a built-in
+    /// reference, and report the minimum of `b` over every 0.01 s sample, QP relaxations and
+    /// control-bound violations.
+    Audit(AuditArgs),
+}
+
+/// Runs a parsed command line, writing its report to `out`.
+pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
+    match &cli.command {
+        Command::Audit(args) => audit::run(args, out),
+    }
+}
