@@ -1,1 +1,164 @@
-fn main() {}
+//! Benchmarks of the safety maths (release): the QP for 2 variables and 5 rows, one dCBF row with
+//! its gradients, and one 0.1 s control period of the filtered bicycle with a fixed reference.
+//!
+//! `cargo bench -p dcbf-core --bench core`
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use dcbf_core::closed_loop::Synthesized;
+use dcbf_core::integrator::Dopri5Options;
+use dcbf_core::prelude::*;
+use dcbf_core::qp::{backward, QpGrad};
+use dcbf_core::reference::Reference;
+use std::hint::black_box;
+
+/// A case-study state closing on the obstacle, where the dCBF row is active for a reference that
+/// asks for full acceleration straight ahead.
+struct Fixture {
+    cs: CaseStudy,
+    rows: BicycleDisk,
+    x: [f64; 4],
+    u: [f64; 2],
+    y: [f64; 2],
+}
+
+fn fixture() -> Fixture {
+    let cs = CaseStudy::default();
+    let rows = BicycleDisk::new(cs.bicycle(), vec![cs.disk(cs.obstacle(0.0, 0.0, 10.0))]);
+    Fixture {
+        cs,
+        rows,
+        x: [-22.0, 1.5, 0.02, 22.0],
+        u: [0.0, 1.0],
+        y: [0.0, 3.0],
+    }
+}
+
+/// Holds `y` fixed.
+struct Fixed([f64; 2]);
+
+impl Reference for Fixed {
+    fn y(&mut self, _t: f64, _x: &[f64], _u: &[f64], out: &mut [f64]) {
+        out.copy_from_slice(&self.0);
+    }
+}
+
+fn qp(c: &mut Criterion) {
+    let f = fixture();
+    let mut filter = DcbfFilter::new(f.rows.clone(), f.cs.bounds(), f.cs.params());
+    filter.filter(&f.x, &f.u, 0.0, &f.y).unwrap();
+    let row = &filter.last_rows[0];
+    let mut g: Vec<f64> = row.a.iter().map(|a| -a).collect();
+    let mut h = vec![row.c];
+    let mut kinds = vec![RowKind::Safety];
+    for i in 0..2 {
+        let (lo, hi) = (f.cs.bounds().lower[i], f.cs.bounds().upper[i]);
+        g.extend([
+            if i == 0 { 1.0 } else { 0.0 },
+            if i == 1 { 1.0 } else { 0.0 },
+        ]);
+        h.push(hi - f.u[i]);
+        g.extend([
+            if i == 0 { -1.0 } else { 0.0 },
+            if i == 1 { -1.0 } else { 0.0 },
+        ]);
+        h.push(f.u[i] - lo);
+        kinds.extend([RowKind::Hard, RowKind::Hard]);
+    }
+    let weights = [1.0, 1.0];
+    let p = QpProblem {
+        weights: &weights,
+        y: &f.y,
+        g: &g,
+        h: &h,
+        kinds: &kinds,
+    };
+    let mut dense = DenseQp::new();
+    let mut sol = QpSolution::default();
+    dense.solve(&p, &mut sol).unwrap();
+    assert!(sol.active[0], "the fixture's dCBF row should be active");
+    let mut group = c.benchmark_group("qp_2x5");
+    group.bench_function("dense_forward", |b| {
+        b.iter(|| dense.solve(black_box(&p), &mut sol).unwrap())
+    });
+    let mut grad = QpGrad::new();
+    group.bench_function("backward", |b| {
+        b.iter(|| backward(black_box(&p), &sol, &[1.0, -0.5], &mut grad).unwrap())
+    });
+    let mut clarabel = ClarabelQp::new();
+    let mut csol = QpSolution::default();
+    group.bench_function("clarabel_forward", |b| {
+        b.iter(|| clarabel.solve(black_box(&p), &mut csol).unwrap())
+    });
+    group.finish();
+}
+
+fn dcbf_row(c: &mut Criterion) {
+    let f = fixture();
+    let params = f.cs.params();
+    let generic = GenericHocbf::new(f.cs.bicycle(), f.rows.disks.clone());
+    let (mut row, mut grad) = (DcbfRow::default(), DcbfRowGrad::default());
+    let mut group = c.benchmark_group("dcbf_row");
+    group.bench_function("bicycle_value", |b| {
+        b.iter(|| {
+            f.rows
+                .row(0, &params, black_box(&f.x), &f.u, 0.3, &mut row)
+                .unwrap()
+        })
+    });
+    group.bench_function("bicycle_with_gradients", |b| {
+        b.iter(|| {
+            f.rows
+                .row_with_grad(0, &params, black_box(&f.x), &f.u, 0.3, &mut row, &mut grad)
+                .unwrap()
+        })
+    });
+    group.bench_function("generic_value", |b| {
+        b.iter(|| {
+            generic
+                .row(0, &params, black_box(&f.x), &f.u, 0.3, &mut row)
+                .unwrap()
+        })
+    });
+    group.bench_function("generic_with_gradients", |b| {
+        b.iter(|| {
+            generic
+                .row_with_grad(0, &params, black_box(&f.x), &f.u, 0.3, &mut row, &mut grad)
+                .unwrap()
+        })
+    });
+    group.finish();
+}
+
+fn period(c: &mut Criterion) {
+    let f = fixture();
+    let bicycle = f.cs.bicycle();
+    let z0: Vec<f64> = f.x.iter().chain(&f.u).copied().collect();
+    let mut group = c.benchmark_group("control_period_0.1s");
+    for (name, method) in [
+        ("rk4_1_step", Method::Rk4 { substeps: 1 }),
+        ("rk4_10_substeps", Method::Rk4 { substeps: 10 }),
+        (
+            "abm_10_substeps",
+            Method::AdamsBashforthMoulton { substeps: 10 },
+        ),
+        ("dopri5", Method::Dopri5(Dopri5Options::default())),
+    ] {
+        let mut integrator = Integrator::new(method).unwrap();
+        let mut filter = DcbfFilter::new(f.rows.clone(), f.cs.bounds(), f.cs.params());
+        let mut reference = Fixed(f.y);
+        let mut z = z0.clone();
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                z.copy_from_slice(&z0);
+                let mut model = Synthesized::new(&bicycle, Some(&mut filter), &mut reference);
+                integrator
+                    .integrate(&mut model, 0.0, 0.1, &mut z, None, &mut |_, _| {})
+                    .unwrap()
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, qp, dcbf_row, period);
+criterion_main!(benches);

@@ -14,16 +14,22 @@ use thiserror::Error;
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum EpisodeError {
     /// The filter rejected its input.
-    #[error("filter at t = {t}: {source}")]
+    #[error("filter at t = {t}: {error}")]
     Filter {
         /// When.
         t: f64,
         /// Why.
-        source: FilterError,
+        error: FilterError,
     },
     /// The integrator failed.
     #[error("integrator: {0}")]
-    Integrate(#[from] IntegrateError),
+    Integrate(IntegrateError),
+}
+
+impl From<IntegrateError> for EpisodeError {
+    fn from(e: IntegrateError) -> Self {
+        Self::Integrate(e)
+    }
 }
 
 /// The right-hand side of the synthesized model.
@@ -183,8 +189,8 @@ where
         };
         let result =
             integrator.integrate(&mut model, t0, t1, &mut z, Some(grid.sample_dt), &mut audit);
-        if let Some((t, source)) = model.error.take() {
-            return Err(EpisodeError::Filter { t, source });
+        if let Some((t, error)) = model.error.take() {
+            return Err(EpisodeError::Filter { t, error });
         }
         summary.stats += result?;
     }

@@ -16,13 +16,27 @@ use thiserror::Error;
 pub enum FilterError {
     /// Bad input to the HOCBF chain.
     #[error("HOCBF chain: {0}")]
-    Hocbf(#[from] HocbfError),
+    Hocbf(HocbfError),
     /// Bad input to, or failure of, the QP.
     #[error("QP: {0}")]
-    Qp(#[from] QpError),
+    Qp(QpError),
     /// The reference has the wrong length or is not finite.
     #[error("reference y: {0}")]
     Reference(String),
+}
+
+// The variants print their cause themselves, so they do not also expose it as `source` (an
+// error chain would print it twice).
+impl From<HocbfError> for FilterError {
+    fn from(e: HocbfError) -> Self {
+        Self::Hocbf(e)
+    }
+}
+
+impl From<QpError> for FilterError {
+    fn from(e: QpError) -> Self {
+        Self::Qp(e)
+    }
 }
 
 /// Box bounds `u_min ≤ u ≤ u_max` enforced as first-order CBFs on `u` with gain `k`.

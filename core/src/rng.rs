@@ -34,7 +34,7 @@ impl SimRng {
 mod tests {
     use super::*;
 
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn same_seed_same_stream_and_range() {
         let (mut a, mut b) = (SimRng::new(7), SimRng::new(7));
         for _ in 0..1000 {

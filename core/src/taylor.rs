@@ -280,7 +280,7 @@ mod tests {
     use super::*;
 
     /// Taylor coefficients of f(t0 + τ) against the known derivatives of each elementary function.
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn elementary_functions_match_known_derivatives() {
         let t0 = 0.7_f64;
         let x = Taylor {
@@ -334,7 +334,7 @@ mod tests {
         assert!((th.derivative(2) + 2.0 * t * s).abs() < 1e-12);
     }
 
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn product_and_quotient_rules() {
         let x = Taylor::<f64> {
             c: vec![2.0, 1.0, 0.0, 0.0],

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use dcbf_core::closed_loop::{run_episode, EpisodeGrid, EpisodeSummary};
+use dcbf_core::closed_loop::{run_episode, EpisodeError, EpisodeGrid, EpisodeSummary};
 use dcbf_core::filter::DcbfFilter;
 use dcbf_core::hocbf::BicycleDisk;
 use dcbf_core::integrator::{Dopri5Options, Integrator, Method};
@@ -89,8 +89,8 @@ impl AuditArgs {
     }
 }
 
-/// What the audit found over all episodes.
-#[derive(Debug, Default)]
+/// What the audit found over all episodes (`worst_min_b` starts at +∞).
+#[derive(Debug)]
 struct Totals {
     episodes: usize,
     worst_min_b: f64,
@@ -101,13 +101,26 @@ struct Totals {
     max_slack: f64,
     max_bound_violation: f64,
     rhs_evals: usize,
+    diverged: usize,
 }
 
 impl Totals {
-    fn add(&mut self, s: &EpisodeSummary) {
-        if self.episodes == 0 {
-            self.worst_min_b = f64::INFINITY;
+    fn new() -> Self {
+        Self {
+            episodes: 0,
+            worst_min_b: f64::INFINITY,
+            sum_min_b: 0.0,
+            below_tolerance: 0,
+            relaxed_evals: 0,
+            relaxed_episodes: 0,
+            max_slack: 0.0,
+            max_bound_violation: 0.0,
+            rhs_evals: 0,
+            diverged: 0,
         }
+    }
+
+    fn add(&mut self, s: &EpisodeSummary) {
         self.episodes += 1;
         self.worst_min_b = self.worst_min_b.min(s.min_b);
         self.sum_min_b += s.min_b;
@@ -143,7 +156,7 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         sample_dt: cs.sample_dt,
     };
     let bounds = cs.bounds();
-    let mut totals = Totals::default();
+    let mut totals = Totals::new();
     for (i, start) in starts.iter().enumerate() {
         let disk = cs.disk(start.obstacle);
         let mut filter = DcbfFilter::new(
@@ -163,7 +176,7 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             ReferenceKind::Zero => Box::new(ZeroReference),
         };
         let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
-        let summary = run_episode(
+        let result = run_episode(
             &cs.bicycle(),
             (!args.no_filter).then_some(&mut filter),
             &mut reference,
@@ -172,9 +185,14 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             &z0,
             grid,
             &mut integrator,
-        )
-        .with_context(|| format!("episode {i}"))?;
-        totals.add(&summary);
+        );
+        match result {
+            Ok(summary) => totals.add(&summary),
+            // Without the filter nothing bounds the steering angle: the plain neural ODE can
+            // drive tan δ to infinity, and that is a finding, not a failure of the audit.
+            Err(EpisodeError::Integrate(_)) if args.no_filter => totals.diverged += 1,
+            Err(e) => return Err(e).with_context(|| format!("episode {i}")),
+        }
     }
     let t = &totals;
     writeln!(
@@ -191,15 +209,16 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     writeln!(
         out,
-        "min_b={:.6e} mean_min_b={:.4} episodes_below_-1e-3={} relaxed_evals={} relaxed_episodes={} max_slack={:.3e} max_bound_violation={:.3e} rhs_evals_per_period={:.1}",
+        "min_b={:.6e} mean_min_b={:.4} episodes_below_-1e-3={} diverged={} relaxed_evals={} relaxed_episodes={} max_slack={:.3e} max_bound_violation={:.3e} rhs_evals_per_period={:.1}",
         t.worst_min_b,
-        t.sum_min_b / t.episodes as f64,
+        t.sum_min_b / t.episodes.max(1) as f64,
         t.below_tolerance,
+        t.diverged,
         t.relaxed_evals,
         t.relaxed_episodes,
         t.max_slack,
         t.max_bound_violation,
-        t.rhs_evals as f64 / (t.episodes * cs.periods) as f64
+        t.rhs_evals as f64 / (t.episodes.max(1) * cs.periods) as f64
     )?;
     Ok(())
 }

@@ -5,6 +5,14 @@ use super::options::Dopri5Options;
 
 /// Which integrator to run. `substeps` is the number of equal fixed steps
 /// per call of [`crate::integrator::Integrator::integrate`], ≥ 1.
+///
+/// Discretisation is part of the safety guarantee, which holds in continuous
+/// time. Under an adversarial reference, one RK4 step per 0.1 s period (the
+/// paper's fixed-step setting) lets the filtered bicycle dip to `b ≈ −0.8 m²`;
+/// [`Method::SAFE_FIXED`] (10 sub-steps of 0.01 s) keeps `b ≥ −1e-3 m²` at
+/// 2.5× the cost of one RK4 step per period (26 evaluations instead of 4, and
+/// 40 for RK4 with 10 sub-steps). `trainer audit --solver rk4 --substeps N`
+/// measures the trade-off for any `N`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Method {
     /// Adaptive Dormand–Prince 5(4) with dense output (HNW I, §II.4–II.6).
@@ -36,6 +44,11 @@ pub enum Method {
 }
 
 impl Method {
+    /// The fixed-step mode that keeps the case study's filtered bicycle within
+    /// `b ≥ −1e-3 m²`: 4th-order Adams–Bashforth–Moulton with 10 sub-steps per
+    /// 0.1 s period.
+    pub const SAFE_FIXED: Method = Method::AdamsBashforthMoulton { substeps: 10 };
+
     /// Checks the options of the method.
     pub fn validate(&self) -> Result<(), IntegrateError> {
         match self {

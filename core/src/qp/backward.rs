@@ -246,7 +246,7 @@ pub(crate) fn cholesky_solve(s: &mut [f64], k: usize, rhs: &mut [f64], tol: f64)
 mod tests {
     use super::*;
 
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn cholesky_solves_and_detects_singularity() {
         let mut s = [4.0, 2.0, 2.0, 3.0];
         let mut b = [2.0, 1.0];

@@ -165,7 +165,7 @@ pub(crate) fn weight_scale(weights: &[f64]) -> f64 {
 mod tests {
     use super::*;
 
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn normalise_scales_huge_rows_without_overflow() {
         let mut out = [0.0; 2];
         let c = normalise_row(&[1e300, 1e300], 1e300, None, &mut out);
@@ -180,7 +180,7 @@ mod tests {
         }
     }
 
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn zero_rows_are_classified_by_the_sign_of_h() {
         let mut out = [0.0; 2];
         assert_eq!(
@@ -193,7 +193,7 @@ mod tests {
         );
     }
 
-    #[test]
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn validate_names_the_array() {
         let w = [1.0, 1.0];
         let p = QpProblem {

@@ -248,12 +248,7 @@ fn min_distance_to_rectangle(cs: &CaseStudy, s: &Start) -> f64 {
 fn fixed_step_needs_substeps_to_stay_safe() {
     let one = audit(Kind::Adversarial, Method::Rk4 { substeps: 1 }, 200, 300);
     let ten = audit(Kind::Adversarial, Method::Rk4 { substeps: 10 }, 200, 300);
-    let abm = audit(
-        Kind::Adversarial,
-        Method::AdamsBashforthMoulton { substeps: 10 },
-        200,
-        300,
-    );
+    let abm = audit(Kind::Adversarial, Method::SAFE_FIXED, 200, 300);
     eprintln!(
         "adversarial min b: rk4 x1 {:.3e}, rk4 x10 {:.3e}, abm x10 {:.3e}",
         one.min_b, ten.min_b, abm.min_b
