@@ -78,23 +78,27 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
         self.reference.y(t, x, u, &mut self.y);
         let (dx, du) = dz.split_at_mut(nx);
         self.system.h(x, u, dx);
-        match self.filter.as_deref_mut() {
-            None => du.copy_from_slice(&self.y),
-            Some(f) => match f.filter(x, u, t, &self.y) {
-                Ok(()) => {
-                    du.copy_from_slice(&f.solution.yhat);
-                    if let QpStatus::Relaxed { slack } = f.solution.status {
-                        self.relaxed_evals += 1;
-                        self.max_slack = self.max_slack.max(slack);
-                    }
+        let Some(f) = self.filter.as_deref_mut() else {
+            du.copy_from_slice(&self.y);
+            return;
+        };
+        if let Some(theta_p) = self.reference.theta_p() {
+            f.params.theta_p = theta_p;
+        }
+        match f.filter(x, u, t, &self.y) {
+            Ok(()) => {
+                du.copy_from_slice(&f.solution.yhat);
+                if let QpStatus::Relaxed { slack } = f.solution.status {
+                    self.relaxed_evals += 1;
+                    self.max_slack = self.max_slack.max(slack);
                 }
-                Err(e) => {
-                    if self.error.is_none() {
-                        self.error = Some((t, e));
-                    }
-                    dz.fill(f64::NAN);
+            }
+            Err(e) => {
+                if self.error.is_none() {
+                    self.error = Some((t, e));
                 }
-            },
+                dz.fill(f64::NAN);
+            }
         }
     }
 }

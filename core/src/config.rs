@@ -24,6 +24,10 @@ pub struct ConfigError {
 pub struct CaseStudy {
     /// Ego wheelbase `l`, m (2.5).
     pub wheelbase: f64,
+    /// Ego's length, m (5; for the collision check of the true rectangles).
+    pub ego_length: f64,
+    /// Ego's width, m (2).
+    pub ego_width: f64,
     /// Preceding vehicle's length, m (5).
     pub obstacle_length: f64,
     /// Preceding vehicle's width, m (2).
@@ -58,6 +62,8 @@ impl Default for CaseStudy {
     fn default() -> Self {
         Self {
             wheelbase: 2.5,
+            ego_length: 5.0,
+            ego_width: 2.0,
             obstacle_length: 5.0,
             obstacle_width: 2.0,
             obstacle_speed: 10.0,
@@ -81,6 +87,8 @@ impl CaseStudy {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let positive = [
             ("wheelbase", self.wheelbase),
+            ("ego_length", self.ego_length),
+            ("ego_width", self.ego_width),
             ("obstacle_length", self.obstacle_length),
             ("obstacle_width", self.obstacle_width),
             ("radius", self.radius),

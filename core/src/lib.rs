@@ -16,20 +16,29 @@
 //! reference `y` a network produces, as long as the QP stays feasible.
 //!
 //! Data flows one way through the modules: [`system`] → [`barrier`] → [`hocbf`] → [`qp`] →
-//! [`filter`] → [`integrator`] → [`closed_loop`].
+//! [`filter`] → [`lidar`] → [`policy`] → [`integrator`] → [`closed_loop`] → [`simulator`] →
+//! [`metrics`].
 
 pub mod barrier;
 pub mod closed_loop;
 pub mod config;
 pub mod filter;
+pub mod geometry;
 pub mod hocbf;
 pub mod integrator;
+pub mod lidar;
+pub mod metrics;
 pub mod obstacle;
+pub mod policy;
+
 pub mod qp;
 pub mod real;
 pub mod reference;
 pub mod rng;
 pub mod sampler;
+pub mod scenario;
+pub mod simulator;
+
 pub mod system;
 pub mod taylor;
 

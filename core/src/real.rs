@@ -5,15 +5,20 @@
 //! second derivatives with respect to any set of inputs) and on [`crate::taylor::Taylor`]
 //! polynomials (time derivatives along the flow, to any order). That is how the HOCBF chain
 //! `ψ0 … ψ(m+1)` is obtained for any system without hand-written derivatives.
+//!
+//! On `f64` the elementary functions come from the pure-Rust `libm` crate rather than the
+//! platform's C library, so that a simulation gives bit-identical results natively and in wasm.
 
-use num_dual::{DualNum, DualStruct};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim, Scalar};
+use num_dual::{Dual, Dual2, Dual2Vec, DualNum, DualStruct, DualVec, HyperDual};
 use std::fmt::Debug;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-/// A real scalar: `f64`, any `num-dual` number over `f64`, or a Taylor polynomial of those.
+/// A real scalar: `f64`, a `num-dual` number over `f64`, or a Taylor polynomial of those.
 ///
 /// Only the operations the dynamics and barriers of this crate need; add a method here (and to
-/// the two implementations) if a new system needs another elementary function.
+/// the implementations) if a new system needs another elementary function.
 pub trait Real:
     Clone
     + Debug
@@ -54,45 +59,119 @@ pub trait Real:
     }
 }
 
-impl<T: DualNum<Primitive = f64>> Real for T {
+impl Real for f64 {
     #[inline]
     fn cst(value: f64) -> Self {
-        T::from(value)
+        value
     }
     #[inline]
     fn value(&self) -> f64 {
-        DualStruct::re(self)
+        *self
     }
     #[inline]
     fn sin(&self) -> Self {
-        DualNum::sin(self)
+        libm::sin(*self)
     }
     #[inline]
     fn cos(&self) -> Self {
-        DualNum::cos(self)
+        libm::cos(*self)
     }
     #[inline]
     fn tan(&self) -> Self {
-        DualNum::tan(self)
+        libm::tan(*self)
     }
     #[inline]
     fn sqrt(&self) -> Self {
-        DualNum::sqrt(self)
+        libm::sqrt(*self)
     }
     #[inline]
     fn exp(&self) -> Self {
-        DualNum::exp(self)
+        libm::exp(*self)
     }
     #[inline]
     fn ln(&self) -> Self {
-        DualNum::ln(self)
+        libm::log(*self)
     }
     #[inline]
     fn tanh(&self) -> Self {
-        DualNum::tanh(self)
+        libm::tanh(*self)
     }
     #[inline]
     fn powi(&self, n: i32) -> Self {
-        DualNum::powi(self, n)
+        libm::pow(*self, n as f64)
     }
+}
+
+/// `Real` for a `num-dual` type through its `DualNum` implementation.
+macro_rules! real_via_dual_num {
+    () => {
+        #[inline]
+        fn cst(value: f64) -> Self {
+            Self::from(value)
+        }
+        #[inline]
+        fn value(&self) -> f64 {
+            DualStruct::re(self)
+        }
+        #[inline]
+        fn sin(&self) -> Self {
+            DualNum::sin(self)
+        }
+        #[inline]
+        fn cos(&self) -> Self {
+            DualNum::cos(self)
+        }
+        #[inline]
+        fn tan(&self) -> Self {
+            DualNum::tan(self)
+        }
+        #[inline]
+        fn sqrt(&self) -> Self {
+            DualNum::sqrt(self)
+        }
+        #[inline]
+        fn exp(&self) -> Self {
+            DualNum::exp(self)
+        }
+        #[inline]
+        fn ln(&self) -> Self {
+            DualNum::ln(self)
+        }
+        #[inline]
+        fn tanh(&self) -> Self {
+            DualNum::tanh(self)
+        }
+        #[inline]
+        fn powi(&self, n: i32) -> Self {
+            DualNum::powi(self, n)
+        }
+    };
+}
+
+impl<T: DualNum<Primitive = f64>> Real for Dual<T> {
+    real_via_dual_num!();
+}
+
+impl<T: DualNum<Primitive = f64>> Real for Dual2<T> {
+    real_via_dual_num!();
+}
+
+impl<T: DualNum<Primitive = f64>> Real for HyperDual<T> {
+    real_via_dual_num!();
+}
+
+impl<T: DualNum<Primitive = f64> + Scalar, D: Dim> Real for DualVec<T, D>
+where
+    DefaultAllocator: Allocator<D>,
+    DualVec<T, D>: DualNum<Primitive = f64>,
+{
+    real_via_dual_num!();
+}
+
+impl<T: DualNum<Primitive = f64> + Scalar, D: Dim> Real for Dual2Vec<T, D>
+where
+    DefaultAllocator: Allocator<nalgebra::U1, D> + Allocator<D, D>,
+    Dual2Vec<T, D>: DualNum<Primitive = f64>,
+{
+    real_via_dual_num!();
 }

@@ -9,6 +9,11 @@ pub trait Reference {
     fn begin_period(&mut self, _t: f64, _x: &[f64], _u: &[f64]) {}
     /// The reference `y` at `(t, x, u)` inside the period.
     fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]);
+    /// The dCBF gain `ϑp` that came with the last `y`, for references that produce one (a
+    /// policy with an observation-dependent head); `None` keeps the filter's own.
+    fn theta_p(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// Holds the controls: `y = 0`.
@@ -47,7 +52,7 @@ impl AdversarialReference {
 impl Reference for AdversarialReference {
     fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
         let (ox, oy) = self.obstacle.centre_at(t);
-        let bearing = (oy - x[1]).atan2(ox - x[0]);
+        let bearing = libm::atan2(oy - x[1], ox - x[0]);
         let err = (bearing - x[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
             - std::f64::consts::PI;
         let delta_target = (4.0 * err).clamp(-self.u_max[0], self.u_max[0]);
@@ -96,5 +101,9 @@ impl<R: Reference + ?Sized> Reference for Box<R> {
 
     fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
         (**self).y(t, x, u, out);
+    }
+
+    fn theta_p(&self) -> Option<f64> {
+        (**self).theta_p()
     }
 }

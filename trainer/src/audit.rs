@@ -70,21 +70,31 @@ pub struct AuditArgs {
     pub no_filter: bool,
 }
 
-impl AuditArgs {
-    fn method(&self) -> anyhow::Result<Method> {
-        let substeps = self.substeps;
+impl SolverKind {
+    /// The method, with `substeps` fixed steps per period for the fixed-step solvers and the
+    /// default tolerances for dopri5.
+    pub fn method(self, substeps: usize) -> anyhow::Result<Method> {
         if substeps == 0 {
             bail!("--substeps must be at least 1");
         }
-        Ok(match self.solver {
-            SolverKind::Dopri5 => Method::Dopri5(Dopri5Options {
-                rtol: self.rtol,
-                atol: self.atol,
-                ..Dopri5Options::default()
-            }),
+        Ok(match self {
+            SolverKind::Dopri5 => Method::Dopri5(Dopri5Options::default()),
             SolverKind::Rk4 => Method::Rk4 { substeps },
             SolverKind::Euler => Method::Euler { substeps },
             SolverKind::Abm => Method::AdamsBashforthMoulton { substeps },
+        })
+    }
+}
+
+impl AuditArgs {
+    fn method(&self) -> anyhow::Result<Method> {
+        Ok(match self.solver.method(self.substeps)? {
+            Method::Dopri5(o) => Method::Dopri5(Dopri5Options {
+                rtol: self.rtol,
+                atol: self.atol,
+                ..o
+            }),
+            m => m,
         })
     }
 }

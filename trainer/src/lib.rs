@@ -1,8 +1,12 @@
 //! The dcbf command line, as a library so that end-to-end tests can drive it in-process.
 
 mod audit;
+pub mod episode_csv;
+pub mod files;
+mod simulate;
 
-pub use audit::AuditArgs;
+pub use audit::{AuditArgs, SolverKind};
+pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 
 use clap::{Parser, Subcommand};
 use std::io::Write;
@@ -23,11 +27,15 @@ pub enum Command {
     /// reference, and report the minimum of `b` over every 0.01 s sample, QP relaxations and
     /// control-bound violations.
     Audit(AuditArgs),
+    /// Run closed-loop episodes of a controller on the scenarios of a file; writes one CSV per
+    /// episode (episodes/<controller>/NNNN.csv) and metrics.json.
+    Simulate(SimulateArgs),
 }
 
 /// Runs a parsed command line, writing its report to `out`.
 pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
     match &cli.command {
         Command::Audit(args) => audit::run(args, out),
+        Command::Simulate(args) => simulate::run(args, out),
     }
 }

@@ -65,7 +65,7 @@ fn initial_step<R: OdeRhs + ?Sized>(
     let h1 = if der12 <= 1e-15 {
         (h0 * 1e-3).max(1e-6)
     } else {
-        (0.01 / der12).powf(1.0 / 5.0)
+        libm::pow(0.01 / der12, 1.0 / 5.0)
     };
     Ok(usable((100.0 * h0).min(h1).min(h_max)))
 }
@@ -183,9 +183,9 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
         }
         rk_step(&tab, rhs, &mut stats, t, h, y, f0, k, ytmp, y_new)?;
         let err = error_norm(options, h, y, y_new, f0, k);
-        let fac11 = err.powf(expo);
+        let fac11 = libm::pow(err, expo);
         if err <= 1.0 {
-            let fac = (fac11 / err_old.powf(options.beta) / options.safety)
+            let fac = (fac11 / libm::pow(err_old, options.beta) / options.safety)
                 .clamp(1.0 / options.fac_max, 1.0 / options.fac_min);
             err_old = err.max(1e-4);
             stats.accepted += 1;

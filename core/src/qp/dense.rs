@@ -187,7 +187,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// Givens rotation `(c, s)` with `c x + s y = ρ`, `−s x + c y = 0`.
 fn givens(x: f64, y: f64) -> (f64, f64) {
-    let rho = x.hypot(y);
+    let rho = libm::hypot(x, y);
     if rho == 0.0 {
         (1.0, 0.0)
     } else {

@@ -5,4 +5,6 @@ mod closed_loop;
 mod common;
 mod hocbf;
 mod integrator;
+mod lidar;
+mod policy;
 mod qp;

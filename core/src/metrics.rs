@@ -1,0 +1,232 @@
+//! Metrics of an episode and of a set of episodes (the paper's Table I and more).
+
+use crate::geometry::{rects_overlap, Rect};
+use serde::{Deserialize, Serialize};
+
+/// One audited sample of a trajectory (every 0.01 s).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Time, s.
+    pub t: f64,
+    /// `(px, py, θ, v)`.
+    pub x: [f64; 4],
+    /// `(δ, a)`.
+    pub u: [f64; 2],
+    /// Centre of the first obstacle.
+    pub obstacle: [f64; 2],
+    /// Smallest `b` over the obstacles.
+    pub b: f64,
+    /// Whether the filter's QP had to be relaxed at this state (always false without a filter).
+    pub relaxed: bool,
+    /// The relaxation's slack (0 when solved).
+    pub slack: f64,
+    /// Which QP rows were active (dCBF rows first, then `δ ≤, δ ≥, a ≤, a ≥`), as a bit mask.
+    pub active: u32,
+}
+
+/// What one episode did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeMetrics {
+    /// Smallest `b` over every sample, m².
+    pub min_b: f64,
+    /// When, s.
+    pub min_b_time: f64,
+    /// Whether the ego's and an obstacle's true rectangles overlapped at any sample.
+    pub collided: bool,
+    /// Samples at which the QP was relaxed.
+    pub relaxed_samples: usize,
+    /// Right-hand-side evaluations with a relaxed QP.
+    pub relaxed_evals: usize,
+    /// Largest slack seen.
+    pub max_slack: f64,
+    /// Largest distance of `u` outside its bounds.
+    pub max_bound_violation: f64,
+    /// Whether the overtake completed: the ego ahead of the first obstacle at the end by more
+    /// than the two half-lengths.
+    pub overtaken: bool,
+    /// `px − obstacle x` at the end, m.
+    pub final_gap: f64,
+    /// Median wall time per control step, s (if the caller measured it).
+    pub step_time_median: Option<f64>,
+    /// 99th percentile of the wall time per control step, s.
+    pub step_time_p99: Option<f64>,
+}
+
+/// Aggregates over a set of episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SetMetrics {
+    /// Number of episodes.
+    pub episodes: usize,
+    /// The paper's "Conser.": mean of the per-episode minima of `b`.
+    pub conser_mean: f64,
+    /// Their standard deviation.
+    pub conser_std: f64,
+    /// The paper's "Safety": the minimum of the per-episode minima.
+    pub safety: f64,
+    /// Episodes with a collision of the true rectangles.
+    pub collisions: usize,
+    /// Episodes with at least one QP relaxation.
+    pub relaxed_episodes: usize,
+    /// Episodes whose controls left their bounds (by more than 1e-9).
+    pub bound_violations: usize,
+    /// Episodes that completed the overtake.
+    pub overtakes: usize,
+    /// Median of all step times, s.
+    pub step_time_median: Option<f64>,
+    /// 99th percentile of all step times, s.
+    pub step_time_p99: Option<f64>,
+}
+
+/// The `q`-quantile (0..1) of `values` by the nearest-rank method; `None` if empty.
+pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    Some(v[rank - 1])
+}
+
+/// Sizes the metrics need: the ego's rectangle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EgoShape {
+    /// Length, m (5).
+    pub length: f64,
+    /// Width, m (2).
+    pub width: f64,
+}
+
+impl EpisodeMetrics {
+    /// The metrics of `samples`, with the obstacles' rectangles at each sample from
+    /// `obstacle_rects(t)`, the relaxation count from the integrator's right-hand side and the
+    /// caller's step times.
+    pub fn from_samples(
+        samples: &[Sample],
+        ego: EgoShape,
+        obstacle_rects: impl Fn(f64) -> Vec<Rect>,
+        obstacle_length: f64,
+        bound_violation: impl Fn(&[f64; 2]) -> f64,
+        relaxed_evals: usize,
+        step_times: &[f64],
+    ) -> Self {
+        let mut m = Self {
+            min_b: f64::INFINITY,
+            min_b_time: 0.0,
+            collided: false,
+            relaxed_samples: 0,
+            relaxed_evals,
+            max_slack: 0.0,
+            max_bound_violation: 0.0,
+            overtaken: false,
+            final_gap: f64::NAN,
+            step_time_median: quantile(step_times, 0.5),
+            step_time_p99: quantile(step_times, 0.99),
+        };
+        for s in samples {
+            if s.b < m.min_b {
+                m.min_b = s.b;
+                m.min_b_time = s.t;
+            }
+            let ego_rect = Rect {
+                cx: s.x[0],
+                cy: s.x[1],
+                heading: s.x[2],
+                length: ego.length,
+                width: ego.width,
+            };
+            if !m.collided {
+                m.collided = obstacle_rects(s.t)
+                    .iter()
+                    .any(|r| rects_overlap(&ego_rect, r));
+            }
+            m.relaxed_samples += usize::from(s.relaxed);
+            m.max_slack = m.max_slack.max(s.slack);
+            m.max_bound_violation = m.max_bound_violation.max(bound_violation(&s.u));
+        }
+        if let Some(last) = samples.last() {
+            m.final_gap = last.x[0] - last.obstacle[0];
+            m.overtaken = m.final_gap > (ego.length + obstacle_length) / 2.0;
+        }
+        m
+    }
+}
+
+impl SetMetrics {
+    /// Aggregates episodes; `step_times` are all the control steps' wall times.
+    pub fn from_episodes(episodes: &[EpisodeMetrics], step_times: &[f64]) -> Self {
+        let n = episodes.len();
+        let mins: Vec<f64> = episodes.iter().map(|e| e.min_b).collect();
+        let mean = mins.iter().sum::<f64>() / n.max(1) as f64;
+        let var = if n > 1 {
+            mins.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1) as f64
+        } else {
+            0.0
+        };
+        Self {
+            episodes: n,
+            conser_mean: mean,
+            conser_std: var.sqrt(),
+            safety: mins.iter().copied().fold(f64::INFINITY, f64::min),
+            collisions: episodes.iter().filter(|e| e.collided).count(),
+            relaxed_episodes: episodes
+                .iter()
+                .filter(|e| e.relaxed_evals > 0 || e.relaxed_samples > 0)
+                .count(),
+            bound_violations: episodes
+                .iter()
+                .filter(|e| e.max_bound_violation > 1e-9)
+                .count(),
+            overtakes: episodes.iter().filter(|e| e.overtaken).count(),
+            step_time_median: quantile(step_times, 0.5),
+            step_time_p99: quantile(step_times, 0.99),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
+    fn quantiles_by_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(quantile(&v, 0.5), Some(50.0));
+        assert_eq!(quantile(&v, 0.99), Some(99.0));
+        assert_eq!(quantile(&v, 1.0), Some(100.0));
+        assert_eq!(quantile(&[], 0.5), None);
+        assert_eq!(quantile(&[3.0], 0.99), Some(3.0));
+    }
+
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
+    fn set_metrics_follow_the_papers_definitions() {
+        let ep = |min_b: f64, collided: bool| EpisodeMetrics {
+            min_b,
+            min_b_time: 0.0,
+            collided,
+            relaxed_samples: 0,
+            relaxed_evals: 0,
+            max_slack: 0.0,
+            max_bound_violation: 0.0,
+            overtaken: !collided,
+            final_gap: 0.0,
+            step_time_median: None,
+            step_time_p99: None,
+        };
+        let set = SetMetrics::from_episodes(&[ep(1.0, false), ep(3.0, false), ep(-2.0, true)], &[]);
+        assert!((set.conser_mean - 2.0 / 3.0).abs() < 1e-12);
+        assert!(
+            (set.conser_std
+                - (((1.0f64 - 2.0 / 3.0).powi(2)
+                    + (3.0f64 - 2.0 / 3.0).powi(2)
+                    + (-2.0f64 - 2.0 / 3.0).powi(2))
+                    / 2.0)
+                    .sqrt())
+            .abs()
+                < 1e-12
+        );
+        assert_eq!(set.safety, -2.0);
+        assert_eq!(set.collisions, 1);
+        assert_eq!(set.overtakes, 2);
+    }
+}

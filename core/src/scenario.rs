@@ -1,0 +1,221 @@
+//! Scenario files (DESIGN.md §5): the initial conditions of closed-loop episodes, parsed from bytes.
+//!
+//! ```json
+//! {"scenarios": [{"ego": {"px": -30, "py": 0, "theta": 0, "v": 20},
+//!                 "obstacle": {"x": 0, "y": 0, "v": 10}, "seed": 7}]}
+//! ```
+//!
+//! `obstacle.y` is its lane centre and `x` its centre at `t = 0`. Optional fields take the case
+//! study's defaults (`theta = 0`, `v = v_des`, `delta = a = 0`, obstacle at the origin with speed
+//! `v0`, `seed` = the entry's index); unknown fields are an error. Every entry is checked — finite
+//! numbers, and the guarantee's preconditions `b > 0`, `ψ1 ≥ 0`, `ψ2 ≥ 0` at `t = 0` — before
+//! anything runs, and an invalid entry is reported with its index and the reason.
+
+use crate::config::CaseStudy;
+use crate::hocbf::{BicycleDisk, DcbfRow, RowSource};
+use crate::sampler::Start;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Why a scenario file was rejected.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ScenarioError {
+    /// Not a JSON document of the expected shape.
+    #[error("scenario file: {0}")]
+    Json(String),
+    /// One entry is invalid.
+    #[error("scenario {index}: {reason}")]
+    Entry {
+        /// 0-based index in the file.
+        index: usize,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The file holds no scenario.
+    #[error("scenario file holds no scenario")]
+    Empty,
+}
+
+/// The ego's initial state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EgoSpec {
+    /// x position, m.
+    pub px: f64,
+    /// y position, m (lane centre 0, overtaking lane +y).
+    pub py: f64,
+    /// Heading, rad.
+    #[serde(default)]
+    pub theta: Option<f64>,
+    /// Speed, m/s.
+    #[serde(default)]
+    pub v: Option<f64>,
+    /// Initial steering angle, rad.
+    #[serde(default)]
+    pub delta: Option<f64>,
+    /// Initial acceleration, m/s².
+    #[serde(default)]
+    pub a: Option<f64>,
+}
+
+/// The preceding vehicle at `t = 0`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Centre x at `t = 0`, m.
+    #[serde(default)]
+    pub x: Option<f64>,
+    /// Lane centre, m.
+    #[serde(default)]
+    pub y: Option<f64>,
+    /// Speed along +x, m/s.
+    #[serde(default)]
+    pub v: Option<f64>,
+}
+
+/// One entry of a scenario file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioSpec {
+    /// The ego.
+    pub ego: EgoSpec,
+    /// The preceding vehicle.
+    #[serde(default)]
+    pub obstacle: ObstacleSpec,
+    /// Seed of the episode's random draws (LiDAR noise, random reference).
+    #[serde(default)]
+    pub seed: Option<u64>,
+}
+
+/// A validated scenario.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    /// The initial condition.
+    pub start: Start,
+    /// Seed of the episode's random draws.
+    pub seed: u64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    scenarios: Vec<serde_json::Value>,
+}
+
+#[derive(Serialize)]
+struct FileOut<'a> {
+    scenarios: &'a [ScenarioSpec],
+}
+
+impl ScenarioSpec {
+    /// The spec of a validated scenario, every field explicit.
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let st = &s.start;
+        Self {
+            ego: EgoSpec {
+                px: st.x[0],
+                py: st.x[1],
+                theta: Some(st.x[2]),
+                v: Some(st.x[3]),
+                delta: Some(st.u[0]),
+                a: Some(st.u[1]),
+            },
+            obstacle: ObstacleSpec {
+                x: Some(st.obstacle.x0),
+                y: Some(st.obstacle.y0),
+                v: Some(st.obstacle.vx),
+            },
+            seed: Some(s.seed),
+        }
+    }
+
+    /// Applies the defaults and checks the entry (`index` is its place in the file).
+    pub fn resolve(&self, cs: &CaseStudy, index: usize) -> Result<Scenario, ScenarioError> {
+        let entry = |reason: String| ScenarioError::Entry { index, reason };
+        let e = &self.ego;
+        let o = &self.obstacle;
+        let fields = [
+            ("ego.px", Some(e.px)),
+            ("ego.py", Some(e.py)),
+            ("ego.theta", e.theta),
+            ("ego.v", e.v),
+            ("ego.delta", e.delta),
+            ("ego.a", e.a),
+            ("obstacle.x", o.x),
+            ("obstacle.y", o.y),
+            ("obstacle.v", o.v),
+        ];
+        for (name, value) in fields {
+            if let Some(v) = value {
+                if !v.is_finite() {
+                    return Err(entry(format!("{name} = {v} is not a finite number")));
+                }
+            }
+        }
+        let x = [e.px, e.py, e.theta.unwrap_or(0.0), e.v.unwrap_or(cs.v_des)];
+        let u = [e.delta.unwrap_or(0.0), e.a.unwrap_or(0.0)];
+        if x[3] < 0.0 {
+            return Err(entry(format!("ego.v = {} must be >= 0", x[3])));
+        }
+        if u[0].abs() > cs.delta_max || u[1].abs() > cs.accel_max {
+            return Err(entry(format!(
+                "initial controls ({}, {}) outside the bounds |delta| <= {}, |a| <= {}",
+                u[0], u[1], cs.delta_max, cs.accel_max
+            )));
+        }
+        let obstacle = cs.obstacle(
+            o.x.unwrap_or(0.0),
+            o.y.unwrap_or(0.0),
+            o.v.unwrap_or(cs.obstacle_speed),
+        );
+        let rows = BicycleDisk::new(cs.bicycle(), vec![cs.disk(obstacle)]);
+        let mut row = DcbfRow::default();
+        rows.row(0, &cs.params(), &x, &u, 0.0, &mut row)
+            .map_err(|err| entry(err.to_string()))?;
+        let names = ["b", "psi1", "psi2"];
+        for (k, name) in names.iter().enumerate() {
+            let ok = if k == 0 {
+                row.psi[0] > 0.0
+            } else {
+                row.psi[k] >= 0.0
+            };
+            if !ok {
+                return Err(entry(format!(
+                    "unsafe start: {name} = {:.6} (the guarantee needs b > 0, psi1 >= 0, psi2 >= 0)",
+                    row.psi[k]
+                )));
+            }
+        }
+        Ok(Scenario {
+            start: Start { x, u, obstacle },
+            seed: self.seed.unwrap_or(index as u64),
+        })
+    }
+}
+
+/// Parses and validates a whole scenario file; the first invalid entry rejects it.
+pub fn parse_scenarios(bytes: &[u8], cs: &CaseStudy) -> Result<Vec<Scenario>, ScenarioError> {
+    let file: File =
+        serde_json::from_slice(bytes).map_err(|e| ScenarioError::Json(e.to_string()))?;
+    if file.scenarios.is_empty() {
+        return Err(ScenarioError::Empty);
+    }
+    file.scenarios
+        .into_iter()
+        .enumerate()
+        .map(|(index, value)| {
+            let spec: ScenarioSpec =
+                serde_json::from_value(value).map_err(|e| ScenarioError::Entry {
+                    index,
+                    reason: e.to_string(),
+                })?;
+            spec.resolve(cs, index)
+        })
+        .collect()
+}
+
+/// Writes scenarios as a scenario file (every field explicit).
+pub fn scenarios_to_json(scenarios: &[Scenario]) -> String {
+    let specs: Vec<ScenarioSpec> = scenarios.iter().map(ScenarioSpec::from_scenario).collect();
+    serde_json::to_string_pretty(&FileOut { scenarios: &specs }).unwrap_or_default()
+}

@@ -1,0 +1,232 @@
+//! `trainer simulate` end to end: the closed-loop property through the CLI, the files it writes,
+//! and what it refuses.
+
+use clap::Parser;
+use dcbf_core::prelude::CaseStudy;
+use dcbf_core::sampler::StartSampler;
+use dcbf_core::scenario::{scenarios_to_json, Scenario};
+use dcbf_trainer::episode_csv::parse_csv;
+use dcbf_trainer::{episode_path, run, Cli};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dcbf-e2e-{name}-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A scenario file of `count` seeded starts of the default sampler.
+fn scenario_file(dir: &Path, count: usize, seed: u64) -> PathBuf {
+    let cs = CaseStudy::default();
+    let scenarios: Vec<Scenario> = StartSampler::default()
+        .sample_many(&cs, seed, count)
+        .into_iter()
+        .enumerate()
+        .map(|(i, start)| Scenario {
+            start,
+            seed: seed * 1000 + i as u64,
+        })
+        .collect();
+    let path = dir.join("scenarios.json");
+    fs::write(&path, scenarios_to_json(&scenarios)).unwrap();
+    path
+}
+
+fn simulate(args: &[&str]) -> anyhow::Result<String> {
+    let cli = Cli::try_parse_from(["trainer", "simulate"].iter().chain(args)).expect("valid flags");
+    let mut out = Vec::new();
+    run(&cli, &mut out)?;
+    Ok(String::from_utf8(out).unwrap())
+}
+
+fn summary(out: &Path) -> serde_json::Value {
+    let text = fs::read_to_string(out.join("metrics.json")).unwrap();
+    serde_json::from_str::<serde_json::Value>(&text).unwrap()["summary"].clone()
+}
+
+/// The minimum of `b` over every row of every CSV of a controller, recomputed from the files.
+fn min_b_from_csvs(out: &Path, controller: &str, count: usize) -> f64 {
+    (0..count)
+        .map(|i| {
+            let path = episode_path(out, controller, i);
+            let text = fs::read_to_string(&path).unwrap();
+            let rows = parse_csv(&text, &path.display().to_string()).unwrap();
+            assert_eq!(rows.len(), 1001, "{}", path.display());
+            assert_eq!(rows[0].values[0], 0.0);
+            assert!((rows[1000].values[0] - 10.0).abs() < 1e-9);
+            rows.iter()
+                .map(|r| r.values[9])
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn dcbf_keeps_200_adversarial_scenarios_safe_and_node_collides() {
+    let dir = temp_dir("adversarial");
+    let scenarios = scenario_file(&dir, 200, 7);
+    let s = scenarios.to_str().unwrap();
+    for (solver, extra) in [("dopri5", None), ("abm", Some("10")), ("rk4", Some("10"))] {
+        let out = dir.join(format!("dcbf-{solver}"));
+        let mut args = vec![
+            "--scenarios",
+            s,
+            "--controller",
+            "dcbf",
+            "--reference",
+            "adversarial",
+            "--solver",
+            solver,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(n) = extra {
+            args.extend(["--substeps", n]);
+        }
+        simulate(&args).unwrap();
+        let sum = summary(&out);
+        assert_eq!(sum["episodes"], 200);
+        assert_eq!(sum["collisions"], 0, "{solver}: {sum}");
+        assert_eq!(sum["bound_violations"], 0, "{solver}: {sum}");
+        let safety = sum["safety"].as_f64().unwrap();
+        assert!(safety >= -1e-3, "{solver}: safety {safety}");
+        // The table is the files: the minimum recomputed from the CSVs is the reported one.
+        assert_eq!(min_b_from_csvs(&out, "dcbf", 200), safety);
+    }
+    let out = dir.join("node");
+    simulate(&[
+        "--scenarios",
+        s,
+        "--controller",
+        "node",
+        "--reference",
+        "adversarial",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    let sum = summary(&out);
+    assert!(sum["collisions"].as_u64().unwrap() >= 150, "node: {sum}");
+    assert!(sum["safety"].as_f64().unwrap() < -1.0);
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn noisy_random_episodes_are_seeded() {
+    let dir = temp_dir("seeded");
+    let scenarios = scenario_file(&dir, 5, 3);
+    let s = scenarios.to_str().unwrap();
+    let run_once = |name: &str| {
+        let out = dir.join(name);
+        simulate(&[
+            "--scenarios",
+            s,
+            "--controller",
+            "dcbf",
+            "--reference",
+            "random",
+            "--noise",
+            "0.4",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .unwrap();
+        (0..5)
+            .map(|i| fs::read(episode_path(&out, "dcbf", i)).unwrap())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run_once("a"), run_once("b"));
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_output_folder_with_data_is_left_alone_without_force() {
+    let dir = temp_dir("force");
+    let scenarios = scenario_file(&dir, 2, 1);
+    let out = dir.join("out");
+    fs::create_dir_all(&out).unwrap();
+    fs::write(out.join("precious.txt"), "keep me").unwrap();
+    let args = [
+        "--scenarios",
+        scenarios.to_str().unwrap(),
+        "--controller",
+        "dcbf",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let err = simulate(&args).unwrap_err();
+    assert!(err.to_string().contains("--force"), "{err}");
+    assert_eq!(fs::read_dir(&out).unwrap().count(), 1);
+    assert_eq!(
+        fs::read_to_string(out.join("precious.txt")).unwrap(),
+        "keep me"
+    );
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    simulate(&forced).unwrap();
+    assert_eq!(
+        fs::read_to_string(out.join("precious.txt")).unwrap(),
+        "keep me"
+    );
+    assert!(out.join("metrics.json").exists());
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn invalid_scenario_entries_are_rejected_before_anything_runs() {
+    let dir = temp_dir("bad");
+    let good = r#"{"ego": {"px": -40, "py": 0}, "obstacle": {"x": 0, "y": 0, "v": 10}}"#;
+    let cases = [
+        (
+            format!(r#"{{"scenarios": [{good}, {{"ego": {{"px": -12, "py": 0}}}}]}}"#),
+            "scenario 1: unsafe start",
+        ),
+        (
+            format!(r#"{{"scenarios": [{good}, {{"ego": {{"py": 0}}}}]}}"#),
+            "scenario 1: missing field `px`",
+        ),
+        (
+            format!(
+                r#"{{"scenarios": [{good}, {good}, {{"ego": {{"px": -40, "py": 0, "colour": 1}}}}]}}"#
+            ),
+            "scenario 2: unknown field `colour`",
+        ),
+        (
+            r#"{"scenarios": [{"ego": {"px": -40, "py": 0, "v": 1e999}}]}"#.to_string(),
+            "number out of range",
+        ),
+        (
+            r#"{"scenarios": [{"ego": {"px": -40, "py": 0, "delta": 0.9}}]}"#.to_string(),
+            "scenario 0: initial controls",
+        ),
+        (r#"{"scenarios": []}"#.to_string(), "no scenario"),
+        (
+            r#"{"scenarios": [], "extra": 1}"#.to_string(),
+            "unknown field `extra`",
+        ),
+        ("not json".to_string(), "scenario file"),
+    ];
+    for (i, (text, expected)) in cases.iter().enumerate() {
+        let path = dir.join(format!("bad{i}.json"));
+        fs::write(&path, text).unwrap();
+        let out = dir.join(format!("out{i}"));
+        let err = simulate(&[
+            "--scenarios",
+            path.to_str().unwrap(),
+            "--controller",
+            "dcbf",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(
+            msg.contains(expected),
+            "case {i}: '{msg}' lacks '{expected}'"
+        );
+        assert!(!out.exists(), "case {i}: the output folder was created");
+    }
+    let _ = fs::remove_dir_all(&dir);
+}
