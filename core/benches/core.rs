@@ -160,5 +160,73 @@ fn period(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, qp, dcbf_row, period);
+/// One control period of the synthesized model with the paper's network (104, 128, 256, 64, 16,
+/// 2) and random weights: the LiDAR cast (40 % noise), the MLP at every right-hand-side
+/// evaluation (the LiDAR block of its first layer cached for the period), and, for the dCBF, the
+/// dCBF row and the QP inside the integrator.
+fn model_period(c: &mut Criterion) {
+    use criterion::BatchSize;
+    use dcbf_core::lidar::LidarConfig;
+    use dcbf_core::policy::{Kind, ModelConfig, Policy};
+    use dcbf_core::sampler::StartSampler;
+    use dcbf_core::scenario::Scenario;
+    use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+
+    let cs = CaseStudy::default();
+    let start = StartSampler::default().sample_many(&cs, 17, 1).remove(0);
+    let scenario = Scenario { start, seed: 17 };
+    let mut group = c.benchmark_group("model_period_0.1s");
+    for (name, controller, method) in [
+        (
+            "dcbf_rk4_1_step",
+            Controller::Dcbf,
+            Method::Rk4 { substeps: 1 },
+        ),
+        (
+            "dcbf_dopri5",
+            Controller::Dcbf,
+            Method::Dopri5(Dopri5Options::default()),
+        ),
+        (
+            "dcbf_safe_fixed_abm_10",
+            Controller::Dcbf,
+            Method::SAFE_FIXED,
+        ),
+        (
+            "node_rk4_1_step",
+            Controller::NeuralOde,
+            Method::Rk4 { substeps: 1 },
+        ),
+        (
+            "node_dopri5",
+            Controller::NeuralOde,
+            Method::Dopri5(Dopri5Options::default()),
+        ),
+    ] {
+        let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 0).unwrap();
+        let cfg = SimConfig {
+            case: cs.clone(),
+            lidar: LidarConfig {
+                noise: 0.4,
+                ..LidarConfig::default()
+            },
+            method,
+            controller,
+        };
+        let mut sim =
+            Simulation::new(cfg, &scenario, ReferenceSpec::Policy(Box::new(policy))).unwrap();
+        // After one period the next observation is pending, so `advance` includes the cast.
+        sim.step().unwrap();
+        group.bench_function(name, |b| {
+            b.iter_batched_ref(
+                || sim.clone(),
+                |s| s.advance().unwrap(),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, qp, dcbf_row, period, model_period);
 criterion_main!(benches);

@@ -61,7 +61,7 @@ impl ControlBounds {
 }
 
 /// The safety filter: dCBF rows plus control-bound rows, solved by the exact dense QP.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct DcbfFilter<R> {
     /// Where the dCBF rows come from.
     pub rows: R,

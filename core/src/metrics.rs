@@ -50,6 +50,9 @@ pub struct EpisodeMetrics {
     pub step_time_median: Option<f64>,
     /// 99th percentile of the wall time per control step, s.
     pub step_time_p99: Option<f64>,
+    /// Why the episode stopped before its end, if it did (the plain neural ODE can steer `tan δ`
+    /// to infinity and the integrator then cannot continue).
+    pub diverged: Option<String>,
 }
 
 /// Aggregates over a set of episodes.
@@ -71,6 +74,8 @@ pub struct SetMetrics {
     pub bound_violations: usize,
     /// Episodes that completed the overtake.
     pub overtakes: usize,
+    /// Episodes that stopped early because the integration diverged.
+    pub diverged: usize,
     /// Median of all step times, s.
     pub step_time_median: Option<f64>,
     /// 99th percentile of all step times, s.
@@ -122,6 +127,7 @@ impl EpisodeMetrics {
             final_gap: f64::NAN,
             step_time_median: quantile(step_times, 0.5),
             step_time_p99: quantile(step_times, 0.99),
+            diverged: None,
         };
         for s in samples {
             if s.b < m.min_b {
@@ -178,6 +184,7 @@ impl SetMetrics {
                 .filter(|e| e.max_bound_violation > 1e-9)
                 .count(),
             overtakes: episodes.iter().filter(|e| e.overtaken).count(),
+            diverged: episodes.iter().filter(|e| e.diverged.is_some()).count(),
             step_time_median: quantile(step_times, 0.5),
             step_time_p99: quantile(step_times, 0.99),
         }
@@ -212,6 +219,7 @@ mod tests {
             final_gap: 0.0,
             step_time_median: None,
             step_time_p99: None,
+            diverged: None,
         };
         let set = SetMetrics::from_episodes(&[ep(1.0, false), ep(3.0, false), ep(-2.0, true)], &[]);
         assert!((set.conser_mean - 2.0 / 3.0).abs() < 1e-12);

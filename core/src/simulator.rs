@@ -79,14 +79,14 @@ pub struct SimConfig {
 }
 
 /// A trained policy as a reference: the LiDAR block of its input is held over the period.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct PolicyReference {
     policy: Box<Policy>,
     theta_p: Option<f64>,
     error: Option<PolicyError>,
 }
 
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 enum SimReference {
     Policy(PolicyReference),
     Adversarial(AdversarialReference),
@@ -135,7 +135,7 @@ impl Reference for SimReference {
 }
 
 /// One closed-loop episode, stepped period by period.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Simulation {
     cfg: SimConfig,
     obstacles: Vec<Obstacle>,

@@ -82,3 +82,62 @@ pub fn parse_csv(text: &str, what: &str) -> anyhow::Result<Vec<Row>> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dcbf_core::lidar::LidarConfig;
+    use dcbf_core::prelude::{CaseStudy, Method};
+    use dcbf_core::sampler::StartSampler;
+    use dcbf_core::scenario::Scenario;
+    use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+
+    #[test]
+    fn what_is_written_parses_back_to_the_same_trajectory() {
+        let cs = CaseStudy::default();
+        let start = StartSampler::default().sample_many(&cs, 9, 1).remove(0);
+        let cfg = SimConfig {
+            case: cs,
+            lidar: LidarConfig {
+                noise: 0.4,
+                ..LidarConfig::default()
+            },
+            method: Method::SAFE_FIXED,
+            controller: Controller::Dcbf,
+        };
+        let mut sim =
+            Simulation::new(cfg, &Scenario { start, seed: 9 }, ReferenceSpec::Random).unwrap();
+        sim.run().unwrap();
+        let text = to_csv(sim.samples());
+        let rows = parse_csv(&text, "episode").unwrap();
+        assert_eq!(rows.len(), sim.samples().len());
+        for (row, sample) in rows.iter().zip(sim.samples()) {
+            let expected = Row::from_sample(sample);
+            for (a, b) in row.values.iter().zip(&expected.values) {
+                assert_eq!(a.to_bits(), b.to_bits());
+            }
+        }
+    }
+
+    #[test]
+    fn malformed_csvs_are_errors_naming_the_line() {
+        assert!(parse_csv("", "e")
+            .unwrap_err()
+            .to_string()
+            .contains("empty"));
+        assert!(parse_csv("t,x\n", "e")
+            .unwrap_err()
+            .to_string()
+            .contains("header"));
+        let short = format!("{HEADER}\n1,2,3\n");
+        assert!(parse_csv(&short, "e")
+            .unwrap_err()
+            .to_string()
+            .contains("line 2"));
+        let bad = format!("{HEADER}\n0,0,0,0,0,0,0,0,0,zz\n");
+        assert!(parse_csv(&bad, "e")
+            .unwrap_err()
+            .to_string()
+            .contains("'zz'"));
+    }
+}

@@ -3,9 +3,11 @@
 mod audit;
 pub mod episode_csv;
 pub mod files;
+mod scenarios;
 mod simulate;
 
 pub use audit::{AuditArgs, SolverKind};
+pub use scenarios::ScenariosArgs;
 pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 
 use clap::{Parser, Subcommand};
@@ -30,6 +32,8 @@ pub enum Command {
     /// Run closed-loop episodes of a controller on the scenarios of a file; writes one CSV per
     /// episode (episodes/<controller>/NNNN.csv) and metrics.json.
     Simulate(SimulateArgs),
+    /// Write a scenario file of seeded safe starts from the default sampler.
+    Scenarios(ScenariosArgs),
 }
 
 /// Runs a parsed command line, writing its report to `out`.
@@ -37,5 +41,6 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
     match &cli.command {
         Command::Audit(args) => audit::run(args, out),
         Command::Simulate(args) => simulate::run(args, out),
+        Command::Scenarios(args) => scenarios::run(args, out),
     }
 }

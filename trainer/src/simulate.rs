@@ -6,12 +6,13 @@ use crate::files::{prepare_output_dir, read, write_atomic};
 use crate::SolverKind;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use dcbf_core::closed_loop::EpisodeError;
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::{EpisodeMetrics, SetMetrics};
 use dcbf_core::policy::Policy;
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::scenario::{parse_scenarios, Scenario};
-use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, SimError, Simulation};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -163,6 +164,10 @@ impl Source {
 }
 
 /// Runs one scenario; returns its samples' CSV, its metrics and its step times.
+///
+/// The plain neural ODE has no bound on the steering angle, so its integration can diverge
+/// (`tan δ` → ∞): that ends the episode early and is reported, not an error. Anything else that
+/// fails is an error.
 fn run_one(
     cfg: &SimConfig,
     scenario: &Scenario,
@@ -170,13 +175,26 @@ fn run_one(
 ) -> anyhow::Result<(String, EpisodeMetrics, Vec<f64>)> {
     let mut sim = Simulation::new(cfg.clone(), scenario, source.spec()?)?;
     let mut times = Vec::with_capacity(cfg.case.periods);
+    let mut diverged = None;
     while !sim.done() {
         let start = Instant::now();
-        sim.advance()?;
+        let advanced = sim.advance();
         times.push(start.elapsed().as_secs_f64());
-        sim.record()?;
+        match advanced {
+            Ok(()) => sim.record()?,
+            Err(SimError::Episode(EpisodeError::Integrate(e)))
+                if cfg.controller == Controller::NeuralOde =>
+            {
+                sim.record()?;
+                diverged = Some(e.to_string());
+                break;
+            }
+            Err(e) => return Err(e.into()),
+        }
     }
-    Ok((to_csv(sim.samples()), sim.metrics(&times), times))
+    let mut metrics = sim.metrics(&times);
+    metrics.diverged = diverged;
+    Ok((to_csv(sim.samples()), metrics, times))
 }
 
 /// `episodes/<controller>/NNNN.csv` under `out`.
@@ -253,7 +271,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     writeln!(
         out,
-        "{name}: {} episodes, min b = {:.4e} (mean {:.3} ± {:.3}), collisions {}, relaxed {}, bound violations {}, overtakes {}, step median {:.1} µs, p99 {:.1} µs -> {}",
+        "{name}: {} episodes, min b = {:.4e} (mean {:.3} ± {:.3}), collisions {}, relaxed {}, bound violations {}, overtakes {}, diverged {}, step median {:.1} µs, p99 {:.1} µs -> {}",
         summary.episodes,
         summary.safety,
         summary.conser_mean,
@@ -262,6 +280,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         summary.relaxed_episodes,
         summary.bound_violations,
         summary.overtakes,
+        summary.diverged,
         summary.step_time_median.unwrap_or(f64::NAN) * 1e6,
         summary.step_time_p99.unwrap_or(f64::NAN) * 1e6,
         args.out.display()

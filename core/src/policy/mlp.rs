@@ -134,7 +134,7 @@ fn check_input(values: &[f32], offset: usize) -> Result<(), PolicyError> {
 
 /// `max(z, 0) + ln(1 + exp(−|z|))`: never overflows, accurate for large |z|.
 fn softplus(z: f32) -> f32 {
-    z.max(0.0) + (-z.abs()).exp().ln_1p()
+    z.max(0.0) + libm::log1pf(libm::expf(-z.abs()))
 }
 
 /// Reads tensor `name`, checking dtype F32, shape `expected` and finiteness.
@@ -432,7 +432,7 @@ impl Policy {
             if l + 1 < n_layers {
                 match activation {
                     Activation::Relu => out.iter_mut().for_each(|a| *a = a.max(0.0)),
-                    Activation::Tanh => out.iter_mut().for_each(|a| *a = a.tanh()),
+                    Activation::Tanh => out.iter_mut().for_each(|a| *a = libm::tanhf(*a)),
                 }
             }
         }

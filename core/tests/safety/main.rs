@@ -8,3 +8,4 @@ mod integrator;
 mod lidar;
 mod policy;
 mod qp;
+mod simulator;

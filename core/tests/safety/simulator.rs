@@ -1,0 +1,176 @@
+//! The closed-loop simulator: a seeded episode is the same natively and in wasm (golden hash),
+//! a policy drives it through the held LiDAR, and bad set-ups are errors.
+
+use dcbf_core::integrator::Dopri5Options;
+use dcbf_core::lidar::LidarConfig;
+use dcbf_core::policy::{Kind, ModelConfig, Policy};
+use dcbf_core::prelude::*;
+use dcbf_core::sampler::StartSampler;
+use dcbf_core::scenario::Scenario;
+use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, SimError, Simulation};
+use wasm_bindgen_test::wasm_bindgen_test;
+
+fn scenario(seed: u64) -> Scenario {
+    let start = StartSampler::default()
+        .sample_many(&CaseStudy::default(), seed, 1)
+        .remove(0);
+    Scenario { start, seed }
+}
+
+fn config(controller: Controller, noise: f64, method: Method) -> SimConfig {
+    SimConfig {
+        case: CaseStudy::default(),
+        lidar: LidarConfig {
+            noise,
+            ..LidarConfig::default()
+        },
+        method,
+        controller,
+    }
+}
+
+/// FNV-1a over the bits of every recorded number.
+fn hash(sim: &Simulation) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |v: f64| {
+        for byte in v.to_bits().to_le_bytes() {
+            h ^= u64::from(byte);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for s in sim.samples() {
+        [s.t, s.b, s.slack]
+            .into_iter()
+            .chain(s.x)
+            .chain(s.u)
+            .chain(s.obstacle)
+            .for_each(&mut eat);
+        eat(f64::from(s.active));
+    }
+    for &d in sim.scan() {
+        eat(d);
+    }
+    h
+}
+
+/// One seeded episode with LiDAR noise on, a random reference and a random-weight policy's
+/// network shape in the loop is hashed; the hash is the same natively and under wasm in Node.
+#[wasm_bindgen_test(unsupported = test)]
+fn seeded_episode_is_bit_identical_across_targets() {
+    let mut sim = Simulation::new(
+        config(
+            Controller::Dcbf,
+            0.4,
+            Method::Dopri5(Dopri5Options::default()),
+        ),
+        &scenario(42),
+        ReferenceSpec::Random,
+    )
+    .unwrap();
+    sim.run().unwrap();
+    assert_eq!(sim.samples().len(), 1001);
+    let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 3).unwrap();
+    let mut with_policy = Simulation::new(
+        config(Controller::Dcbf, 0.4, Method::SAFE_FIXED),
+        &scenario(43),
+        ReferenceSpec::Policy(Box::new(policy)),
+    )
+    .unwrap();
+    for _ in 0..30 {
+        with_policy.step().unwrap();
+    }
+    let (a, b) = (hash(&sim), hash(&with_policy));
+    eprintln!("golden hashes: {a:#018x} {b:#018x}");
+    assert_eq!(a, 0xb8cc_4381_ea7c_911d, "random-reference episode");
+    assert_eq!(b, 0x36ff_a988_f41f_f7a9, "policy episode");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn the_same_seed_gives_the_same_episode_and_noise_changes_the_scan() {
+    let run = |noise: f64, seed: u64| {
+        let mut sim = Simulation::new(
+            config(Controller::Dcbf, noise, Method::SAFE_FIXED),
+            &scenario(seed),
+            ReferenceSpec::Random,
+        )
+        .unwrap();
+        for _ in 0..20 {
+            sim.step().unwrap();
+        }
+        (hash(&sim), sim.scan().to_vec())
+    };
+    assert_eq!(run(0.4, 5), run(0.4, 5));
+    let (clean, noisy) = (run(0.0, 5).1, run(0.4, 5).1);
+    assert_ne!(clean, noisy);
+    assert!(clean.iter().zip(&noisy).all(|(c, n)| n <= c && *n >= 0.0));
+}
+
+/// A random-weight policy in the loop: the dCBF keeps it safe where the plain neural ODE may not.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_policy_drives_the_loop_and_the_filter_keeps_it_safe() {
+    let mut worst = f64::INFINITY;
+    for seed in 0..10 {
+        let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), seed).unwrap();
+        let mut sim = Simulation::new(
+            config(
+                Controller::Dcbf,
+                0.4,
+                Method::Dopri5(Dopri5Options::default()),
+            ),
+            &scenario(100 + seed),
+            ReferenceSpec::Policy(Box::new(policy)),
+        )
+        .unwrap();
+        sim.run().unwrap();
+        let m = sim.metrics(&[]);
+        assert!(!m.collided);
+        assert!(m.max_bound_violation <= 1e-9);
+        worst = worst.min(m.min_b);
+        // The recorded rows carry the filter's view: b's sample times are 0.01 s apart.
+        let s = sim.samples();
+        assert!((s[1].t - 0.01).abs() < 1e-12 && s.last().unwrap().t == 10.0);
+    }
+    assert!(worst >= -1e-3, "min b {worst}");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn inconsistent_set_ups_are_errors() {
+    let mut small = ModelConfig::default_shape(Kind::Node);
+    small.layers = vec![8, 4, 2];
+    small.input_mean = vec![0.0; 8];
+    small.input_std = vec![1.0; 8];
+    let policy = Policy::random(small, 1).unwrap();
+    let err = Simulation::new(
+        config(Controller::NeuralOde, 0.0, Method::SAFE_FIXED),
+        &scenario(1),
+        ReferenceSpec::Policy(Box::new(policy)),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, SimError::Config(ref m) if m.contains("8 inputs")),
+        "{err}"
+    );
+    let err = Simulation::new(
+        config(Controller::Dcbf, 1.5, Method::SAFE_FIXED),
+        &scenario(1),
+        ReferenceSpec::Zero,
+    )
+    .unwrap_err();
+    assert!(matches!(err, SimError::Lidar(_)), "{err}");
+    let err = Simulation::new(
+        config(Controller::Dcbf, 0.0, Method::Rk4 { substeps: 0 }),
+        &scenario(1),
+        ReferenceSpec::Zero,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("substeps"), "{err}");
+    let mut sim = Simulation::new(
+        config(Controller::Dcbf, 0.0, Method::SAFE_FIXED),
+        &scenario(1),
+        ReferenceSpec::Zero,
+    )
+    .unwrap();
+    sim.run().unwrap();
+    assert!(sim.done());
+    assert_eq!(sim.step(), Err(SimError::Finished(100)));
+}
