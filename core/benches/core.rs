@@ -213,16 +213,15 @@ fn model_period(c: &mut Criterion) {
             method,
             controller,
         };
-        let mut sim =
-            Simulation::new(cfg, &scenario, ReferenceSpec::Policy(Box::new(policy))).unwrap();
         // After one period the next observation is pending, so `advance` includes the cast.
-        sim.step().unwrap();
+        let setup = || {
+            let reference = ReferenceSpec::Policy(Box::new(policy.clone()));
+            let mut sim = Simulation::new(cfg.clone(), &scenario, reference).unwrap();
+            sim.step().unwrap();
+            sim
+        };
         group.bench_function(name, |b| {
-            b.iter_batched_ref(
-                || sim.clone(),
-                |s| s.advance().unwrap(),
-                BatchSize::SmallInput,
-            )
+            b.iter_batched_ref(setup, |s| s.advance().unwrap(), BatchSize::SmallInput)
         });
     }
     group.finish();

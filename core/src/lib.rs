@@ -28,6 +28,7 @@ pub mod hocbf;
 pub mod integrator;
 pub mod lidar;
 pub mod metrics;
+pub mod nmpc;
 pub mod obstacle;
 pub mod policy;
 

@@ -50,6 +50,8 @@ pub struct EpisodeMetrics {
     pub step_time_median: Option<f64>,
     /// 99th percentile of the wall time per control step, s.
     pub step_time_p99: Option<f64>,
+    /// NMPC steps that fell back to the shifted previous plan (0 for the other controllers).
+    pub fallbacks: usize,
     /// Why the episode stopped before its end, if it did (the plain neural ODE can steer `tan δ`
     /// to infinity and the integrator then cannot continue).
     pub diverged: Option<String>,
@@ -127,6 +129,7 @@ impl EpisodeMetrics {
             final_gap: f64::NAN,
             step_time_median: quantile(step_times, 0.5),
             step_time_p99: quantile(step_times, 0.99),
+            fallbacks: 0,
             diverged: None,
         };
         for s in samples {
@@ -219,6 +222,7 @@ mod tests {
             final_gap: 0.0,
             step_time_median: None,
             step_time_p99: None,
+            fallbacks: 0,
             diverged: None,
         };
         let set = SetMetrics::from_episodes(&[ep(1.0, false), ep(3.0, false), ep(-2.0, true)], &[]);

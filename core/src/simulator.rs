@@ -15,6 +15,7 @@ use crate::hocbf::BicycleDisk;
 use crate::integrator::{IntegrateError, Integrator, Method, Stats};
 use crate::lidar::{Lidar, LidarConfig, LidarError};
 use crate::metrics::{EgoShape, EpisodeMetrics, Sample};
+use crate::nmpc::{Nmpc, NmpcConfig, NmpcError, NmpcStatus};
 use crate::obstacle::Obstacle;
 use crate::policy::{Policy, PolicyError};
 use crate::qp::QpStatus;
@@ -38,18 +39,24 @@ pub enum SimError {
     /// The episode failed.
     #[error("{0}")]
     Episode(EpisodeError),
+    /// The NMPC expert rejected its input.
+    #[error("NMPC: {0}")]
+    Nmpc(NmpcError),
     /// The episode already ran all its periods.
     #[error("the episode is over ({0} periods)")]
     Finished(usize),
 }
 
-/// What drives `u̇`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// What drives the controls.
+#[derive(Clone, Debug, PartialEq)]
 pub enum Controller {
     /// The plain neural ODE `u̇ = y` (no QP).
     NeuralOde,
     /// The dCBF model `u̇ = BarrierNet(x, u, y)`.
     Dcbf,
+    /// The NMPC expert: `u` piecewise constant, solved at the start of each period (`u̇ = 0`
+    /// inside it); the reference is ignored.
+    Nmpc(NmpcConfig),
 }
 
 /// What produces the reference `y`.
@@ -135,7 +142,7 @@ impl Reference for SimReference {
 }
 
 /// One closed-loop episode, stepped period by period.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Simulation {
     cfg: SimConfig,
     obstacles: Vec<Obstacle>,
@@ -153,6 +160,8 @@ pub struct Simulation {
     relaxed_evals: usize,
     stats: Stats,
     observed: bool,
+    nmpc: Option<Box<Nmpc>>,
+    fallbacks: usize,
 }
 
 /// Offsets the reference's stream from the noise's, so both come from the scenario's one seed.
@@ -206,6 +215,17 @@ impl Simulation {
             ))),
             ReferenceSpec::Zero => SimReference::Zero(ZeroReference),
         };
+        let nmpc = match &cfg.controller {
+            Controller::Nmpc(c) => Some(Box::new(
+                Nmpc::new(c.clone(), cfg.case.clone()).map_err(SimError::Nmpc)?,
+            )),
+            _ => None,
+        };
+        let reference = if nmpc.is_some() {
+            SimReference::Zero(ZeroReference)
+        } else {
+            reference
+        };
         let z = scenario
             .start
             .x
@@ -230,6 +250,8 @@ impl Simulation {
             relaxed_evals: 0,
             stats: Stats::default(),
             observed: false,
+            nmpc,
+            fallbacks: 0,
         };
         sim.observe()?;
         let z0: [f64; 6] = std::array::from_fn(|i| sim.z[i]);
@@ -319,10 +341,19 @@ impl Simulation {
             let (x, u) = self.z.split_at(4);
             self.reference.begin_period(t0, x, u);
         }
+        if let Some(nmpc) = self.nmpc.as_deref_mut() {
+            let x = [self.z[0], self.z[1], self.z[2], self.z[3]];
+            let step = nmpc
+                .solve(x, [self.z[4], self.z[5]], &self.obstacles, t0)
+                .map_err(SimError::Nmpc)?;
+            self.fallbacks += usize::from(matches!(step.status, NmpcStatus::Fallback { .. }));
+            self.z[4] = step.u[0];
+            self.z[5] = step.u[1];
+        }
         let bicycle = self.cfg.case.bicycle();
         let filter = match self.cfg.controller {
             Controller::Dcbf => Some(&mut self.filter),
-            Controller::NeuralOde => None,
+            _ => None,
         };
         let mut model = Synthesized::new(&bicycle, filter, &mut self.reference);
         let raw = &mut self.raw;
@@ -408,11 +439,16 @@ impl Simulation {
         Ok(())
     }
 
+    /// NMPC steps that fell back to the shifted previous plan.
+    pub fn fallbacks(&self) -> usize {
+        self.fallbacks
+    }
+
     /// The episode's metrics so far; `step_times` are the caller's measurements (s).
     pub fn metrics(&self, step_times: &[f64]) -> EpisodeMetrics {
         let cs = &self.cfg.case;
         let bounds = cs.bounds();
-        EpisodeMetrics::from_samples(
+        let mut m = EpisodeMetrics::from_samples(
             &self.samples,
             EgoShape {
                 length: cs.ego_length,
@@ -423,7 +459,9 @@ impl Simulation {
             |u| bounds.violation(u),
             self.relaxed_evals,
             step_times,
-        )
+        );
+        m.fallbacks = self.fallbacks;
+        m
     }
 
     /// Runs every remaining period.

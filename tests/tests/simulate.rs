@@ -230,3 +230,32 @@ fn invalid_scenario_entries_are_rejected_before_anything_runs() {
     }
     let _ = fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_nmpc_expert_closes_the_loop_safely_and_overtakes() {
+    let dir = temp_dir("nmpc");
+    let scenarios = scenario_file(&dir, 10, 11);
+    let out = dir.join("nmpc");
+    simulate(&[
+        "--scenarios",
+        scenarios.to_str().unwrap(),
+        "--controller",
+        "nmpc",
+        "--noise",
+        "0.4",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    let sum = summary(&out);
+    assert_eq!(sum["collisions"], 0, "{sum}");
+    assert_eq!(sum["bound_violations"], 0, "{sum}");
+    assert_eq!(sum["overtakes"], 10, "{sum}");
+    // Safe at every 0.01 s sample, not only at the NMPC's nodes.
+    assert!(sum["safety"].as_f64().unwrap() >= 0.0, "{sum}");
+    assert_eq!(
+        min_b_from_csvs(&out, "nmpc", 10),
+        sum["safety"].as_f64().unwrap()
+    );
+    let _ = fs::remove_dir_all(&dir);
+}

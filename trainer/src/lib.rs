@@ -1,12 +1,15 @@
 //! The dcbf command line, as a library so that end-to-end tests can drive it in-process.
 
 mod audit;
+pub mod dataset;
 pub mod episode_csv;
 pub mod files;
+mod generate;
 mod scenarios;
 mod simulate;
 
 pub use audit::{AuditArgs, SolverKind};
+pub use generate::GenerateArgs;
 pub use scenarios::ScenariosArgs;
 pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 
@@ -34,6 +37,9 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Write a scenario file of seeded safe starts from the default sampler.
     Scenarios(ScenariosArgs),
+    /// Generate expert data: the NMPC in closed loop from seeded starts, one safetensors file
+    /// per episode and a manifest (resumable).
+    Generate(GenerateArgs),
 }
 
 /// Runs a parsed command line, writing its report to `out`.
@@ -42,5 +48,6 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Audit(args) => audit::run(args, out),
         Command::Simulate(args) => simulate::run(args, out),
         Command::Scenarios(args) => scenarios::run(args, out),
+        Command::Generate(args) => generate::run(args, out),
     }
 }

@@ -9,6 +9,7 @@ use clap::{Args, ValueEnum};
 use dcbf_core::closed_loop::EpisodeError;
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::{EpisodeMetrics, SetMetrics};
+use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::policy::Policy;
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::scenario::{parse_scenarios, Scenario};
@@ -27,6 +28,8 @@ pub enum ControllerKind {
     Node,
     /// The dCBF model `u̇ = BarrierNet(x, u, y)`.
     Dcbf,
+    /// The NMPC expert (the reference is ignored).
+    Nmpc,
 }
 
 impl ControllerKind {
@@ -34,6 +37,7 @@ impl ControllerKind {
         match self {
             Self::Node => "node",
             Self::Dcbf => "dcbf",
+            Self::Nmpc => "nmpc",
         }
     }
 }
@@ -223,6 +227,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         controller: match args.controller {
             ControllerKind::Node => Controller::NeuralOde,
             ControllerKind::Dcbf => Controller::Dcbf,
+            ControllerKind::Nmpc => Controller::Nmpc(NmpcConfig::default()),
         },
     };
     prepare_output_dir(&args.out, args.force)?;

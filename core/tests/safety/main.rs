@@ -6,6 +6,7 @@ mod common;
 mod hocbf;
 mod integrator;
 mod lidar;
+mod nmpc;
 mod policy;
 mod qp;
 mod simulator;
