@@ -14,7 +14,7 @@
 //! `c = b⃛|_{u̇=0} + (p1 + p2) b̈ + p1 p2 ḃ + ϑp ψ2`. Its gradients come from one forward pass
 //! with 9-direction dual numbers. Tested equal to [`super::GenericHocbf`] to 1e-10.
 
-use super::error::{check_vec, HocbfError};
+use super::error::HocbfError;
 use super::params::HocbfParams;
 use super::row::{DcbfRow, DcbfRowGrad, RowSource};
 use crate::barrier::DiskBarrier;
@@ -89,6 +89,7 @@ impl BicycleDisk {
         Self { bicycle, disks }
     }
 
+    /// The shared checks plus the fast path's own: it is written for relative degree 2.
     fn check(
         &self,
         k: usize,
@@ -97,20 +98,11 @@ impl BicycleDisk {
         u: &[f64],
         t: f64,
     ) -> Result<(), HocbfError> {
-        params.validate()?;
+        self.check_point(k, params, x, u, t)?;
         if params.m() != 2 {
             return Err(HocbfError::RelativeDegree {
                 given: params.m(),
                 found: 2,
-            });
-        }
-        check_vec("x", x, 4)?;
-        check_vec("u", u, 2)?;
-        check_vec("t", &[t], 1)?;
-        if k >= self.disks.len() {
-            return Err(HocbfError::NoSuchBarrier {
-                index: k,
-                count: self.disks.len(),
             });
         }
         Ok(())

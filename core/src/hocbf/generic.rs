@@ -29,27 +29,6 @@ impl<Sys: ControlSystem, B: Barrier> GenericHocbf<Sys, B> {
     pub fn new(system: Sys, barriers: Vec<B>) -> Self {
         Self { system, barriers }
     }
-
-    fn check(
-        &self,
-        k: usize,
-        params: &HocbfParams,
-        x: &[f64],
-        u: &[f64],
-        t: f64,
-    ) -> Result<(), HocbfError> {
-        params.validate()?;
-        check_vec("x", x, self.system.nx())?;
-        check_vec("u", u, self.system.nu())?;
-        check_vec("t", &[t], 1)?;
-        if k >= self.barriers.len() {
-            return Err(HocbfError::NoSuchBarrier {
-                index: k,
-                count: self.barriers.len(),
-            });
-        }
-        Ok(())
-    }
 }
 
 /// `[b, ḃ, …, b^(order)]` along the flow of `ẋ = h(x, u)` with `u` constant, from `(x, t)`.
@@ -162,7 +141,7 @@ impl<Sys: ControlSystem, B: Barrier> RowSource for GenericHocbf<Sys, B> {
         t: f64,
         out: &mut DcbfRow,
     ) -> Result<(), HocbfError> {
-        self.check(k, params, x, u, t)?;
+        self.check_point(k, params, x, u, t)?;
         let (m, nu) = (params.m(), u.len());
         let xd: Vec<DualDVec64> = x.iter().map(|&v| DualDVec64::from_re(v)).collect();
         let ud: Vec<DualDVec64> = (0..nu)

@@ -1,4 +1,4 @@
-use super::error::HocbfError;
+use super::error::{check_vec, HocbfError};
 use super::params::HocbfParams;
 
 /// One dCBF row `ψ(m+1) = a · u̇ + c ≥ 0`, with the chain's values.
@@ -50,6 +50,28 @@ pub trait RowSource {
     fn nu(&self) -> usize;
     /// Number of barriers, hence of dCBF rows.
     fn n_rows(&self) -> usize;
+    /// Checks the inputs of [`Self::row`] once, at the boundary: valid gains, `x` and `u` of the
+    /// right lengths and finite, `t` finite, `k` an existing row.
+    fn check_point(
+        &self,
+        k: usize,
+        params: &HocbfParams,
+        x: &[f64],
+        u: &[f64],
+        t: f64,
+    ) -> Result<(), HocbfError> {
+        params.validate()?;
+        check_vec("x", x, self.nx())?;
+        check_vec("u", u, self.nu())?;
+        check_vec("t", &[t], 1)?;
+        if k >= self.n_rows() {
+            return Err(HocbfError::NoSuchBarrier {
+                index: k,
+                count: self.n_rows(),
+            });
+        }
+        Ok(())
+    }
     /// Row `k` at `(x, u, t)`.
     fn row(
         &self,
