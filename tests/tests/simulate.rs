@@ -259,3 +259,48 @@ fn the_nmpc_expert_closes_the_loop_safely_and_overtakes() {
     );
     let _ = fs::remove_dir_all(&dir);
 }
+
+/// A model folder of the paper's shape with seeded random weights, as the trainer will write it.
+fn model_dir(dir: &Path, name: &str) -> PathBuf {
+    use dcbf_core::policy::{Kind, ModelConfig, Policy};
+    let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 8).unwrap();
+    let path = dir.join(name);
+    fs::create_dir_all(&path).unwrap();
+    fs::write(path.join("model.safetensors"), policy.to_safetensors().unwrap()).unwrap();
+    fs::write(path.join("model.json"), policy.config().to_json()).unwrap();
+    path
+}
+
+#[test]
+fn a_model_folder_drives_both_controllers_and_a_bad_one_is_named() {
+    let dir = temp_dir("model");
+    let scenarios = scenario_file(&dir, 6, 21);
+    let s = scenarios.to_str().unwrap();
+    let model = model_dir(&dir, "model");
+    let reference = format!("model:{}", model.display());
+    for controller in ["dcbf", "node"] {
+        let out = dir.join(controller);
+        simulate(&["--scenarios", s, "--controller", controller, "--reference", &reference, "--noise", "0.4", "--out", out.to_str().unwrap()]).unwrap();
+        let sum = summary(&out);
+        assert_eq!(sum["episodes"], 6);
+        if controller == "dcbf" {
+            assert_eq!(sum["collisions"], 0, "{sum}");
+            assert!(sum["safety"].as_f64().unwrap() >= -1e-3, "{sum}");
+        }
+    }
+    // A missing file and a damaged tensor are errors that name them; nothing is written.
+    fs::remove_file(model.join("model.safetensors")).unwrap();
+    let out = dir.join("missing");
+    let err = format!("{:#}", simulate(&["--scenarios", s, "--controller", "dcbf", "--reference", &reference, "--out", out.to_str().unwrap()]).unwrap_err());
+    assert!(err.contains("model.safetensors"), "{err}");
+    assert!(!out.exists());
+    let model = model_dir(&dir, "model");
+    let mut json: serde_json::Value = serde_json::from_slice(&fs::read(model.join("model.json")).unwrap()).unwrap();
+    json["layers"] = serde_json::json!([104, 128, 256, 64, 8, 2]);
+    json["input_mean"] = serde_json::json!(vec![0.0; 104]);
+    fs::write(model.join("model.json"), serde_json::to_vec(&json).unwrap()).unwrap();
+    let err = format!("{:#}", simulate(&["--scenarios", s, "--controller", "dcbf", "--reference", &reference, "--out", out.to_str().unwrap()]).unwrap_err());
+    assert!(err.contains("l3.weight"), "{err}");
+    assert!(!out.exists());
+    let _ = fs::remove_dir_all(&dir);
+}
