@@ -174,7 +174,7 @@ fn model_period(c: &mut Criterion) {
 
     let cs = CaseStudy::default();
     let start = StartSampler::default().sample_many(&cs, 17, 1).remove(0);
-    let scenario = Scenario { start, seed: 17 };
+    let scenario = Scenario::new(start, 17);
     let mut group = c.benchmark_group("model_period_0.1s");
     for (name, controller, method) in [
         (

@@ -47,15 +47,37 @@ impl Default for StartSampler {
     }
 }
 
-/// Whether `(x, u)` meets the preconditions of the guarantee for the case study's disk around
-/// `obstacle` at `t = 0`: `b > 0`, `ψ1 ≥ 0`, `ψ2(x, u) ≥ 0`.
-pub fn meets_preconditions(cs: &CaseStudy, x: &[f64; 4], u: &[f64; 2], obstacle: Obstacle) -> bool {
+/// The guarantee's preconditions for the case study's disk around `obstacle` at `t = 0`:
+/// `b > 0`, `ψ1 ≥ 0`, `ψ2(x, u) ≥ 0`; the reason names the first that fails.
+pub fn check_preconditions(
+    cs: &CaseStudy,
+    x: &[f64; 4],
+    u: &[f64; 2],
+    obstacle: Obstacle,
+) -> Result<(), String> {
     let rows = BicycleDisk::new(cs.bicycle(), vec![cs.disk(obstacle)]);
     let mut row = DcbfRow::default();
-    match rows.row(0, &cs.params(), x, u, 0.0, &mut row) {
-        Ok(()) => row.psi[0] > 0.0 && row.psi[1] >= 0.0 && row.psi[2] >= 0.0,
-        Err(_) => false,
+    rows.row(0, &cs.params(), x, u, 0.0, &mut row)
+        .map_err(|err| err.to_string())?;
+    for (k, name) in ["b", "psi1", "psi2"].iter().enumerate() {
+        let ok = if k == 0 {
+            row.psi[0] > 0.0
+        } else {
+            row.psi[k] >= 0.0
+        };
+        if !ok {
+            return Err(format!(
+                "unsafe start: {name} = {:.6} (the guarantee needs b > 0, psi1 >= 0, psi2 >= 0)",
+                row.psi[k]
+            ));
+        }
     }
+    Ok(())
+}
+
+/// Whether `(x, u)` meets the preconditions of [`check_preconditions`].
+pub fn meets_preconditions(cs: &CaseStudy, x: &[f64; 4], u: &[f64; 2], obstacle: Obstacle) -> bool {
+    check_preconditions(cs, x, u, obstacle).is_ok()
 }
 
 impl StartSampler {

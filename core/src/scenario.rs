@@ -12,8 +12,7 @@
 //! anything runs, and an invalid entry is reported with its index and the reason.
 
 use crate::config::CaseStudy;
-use crate::hocbf::{BicycleDisk, DcbfRow, RowSource};
-use crate::sampler::Start;
+use crate::sampler::{check_preconditions, Start};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -85,15 +84,39 @@ pub struct ScenarioSpec {
     /// Seed of the episode's random draws (LiDAR noise, random reference).
     #[serde(default)]
     pub seed: Option<u64>,
+    /// More preceding vehicles (each needs its `x`); every one gets its own disk, dCBF row and
+    /// LiDAR rectangle.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_obstacles: Vec<ObstacleSpec>,
 }
 
 /// A validated scenario.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
-    /// The initial condition.
+    /// The initial condition (with the first obstacle).
     pub start: Start,
     /// Seed of the episode's random draws.
     pub seed: u64,
+    /// The other obstacles.
+    pub extra_obstacles: Vec<crate::obstacle::Obstacle>,
+}
+
+impl Scenario {
+    /// A scenario with one obstacle.
+    pub fn new(start: Start, seed: u64) -> Self {
+        Self {
+            start,
+            seed,
+            extra_obstacles: Vec::new(),
+        }
+    }
+
+    /// Every obstacle, the first one first.
+    pub fn obstacles(&self) -> Vec<crate::obstacle::Obstacle> {
+        std::iter::once(self.start.obstacle)
+            .chain(self.extra_obstacles.iter().copied())
+            .collect()
+    }
 }
 
 #[derive(Deserialize)]
@@ -126,6 +149,15 @@ impl ScenarioSpec {
                 v: Some(st.obstacle.vx),
             },
             seed: Some(s.seed),
+            extra_obstacles: s
+                .extra_obstacles
+                .iter()
+                .map(|o| ObstacleSpec {
+                    x: Some(o.x0),
+                    y: Some(o.y0),
+                    v: Some(o.vx),
+                })
+                .collect(),
         }
     }
 
@@ -168,27 +200,32 @@ impl ScenarioSpec {
             o.y.unwrap_or(0.0),
             o.v.unwrap_or(cs.obstacle_speed),
         );
-        let rows = BicycleDisk::new(cs.bicycle(), vec![cs.disk(obstacle)]);
-        let mut row = DcbfRow::default();
-        rows.row(0, &cs.params(), &x, &u, 0.0, &mut row)
-            .map_err(|err| entry(err.to_string()))?;
-        let names = ["b", "psi1", "psi2"];
-        for (k, name) in names.iter().enumerate() {
-            let ok = if k == 0 {
-                row.psi[0] > 0.0
-            } else {
-                row.psi[k] >= 0.0
-            };
-            if !ok {
-                return Err(entry(format!(
-                    "unsafe start: {name} = {:.6} (the guarantee needs b > 0, psi1 >= 0, psi2 >= 0)",
-                    row.psi[k]
-                )));
+        let mut extra = Vec::with_capacity(self.extra_obstacles.len());
+        for (j, e) in self.extra_obstacles.iter().enumerate() {
+            let x0 =
+                e.x.ok_or_else(|| entry(format!("extra_obstacles[{j}].x is required")))?;
+            for (name, v) in [("x", Some(x0)), ("y", e.y), ("v", e.v)] {
+                if let Some(v) = v.filter(|v| !v.is_finite()) {
+                    return Err(entry(format!(
+                        "extra_obstacles[{j}].{name} = {v} is not a finite number"
+                    )));
+                }
             }
+            extra.push(cs.obstacle(x0, e.y.unwrap_or(0.0), e.v.unwrap_or(cs.obstacle_speed)));
+        }
+        for (j, o) in std::iter::once(&obstacle).chain(&extra).enumerate() {
+            let which = if j == 0 {
+                String::new()
+            } else {
+                format!(" (obstacle {j})")
+            };
+            check_preconditions(cs, &x, &u, *o)
+                .map_err(|reason| entry(format!("{reason}{which}")))?;
         }
         Ok(Scenario {
             start: Start { x, u, obstacle },
             seed: self.seed.unwrap_or(index as u64),
+            extra_obstacles: extra,
         })
     }
 }

@@ -180,7 +180,7 @@ impl Simulation {
         let lidar = Lidar::new(cfg.lidar.clone()).map_err(SimError::Lidar)?;
         let integrator = Integrator::new(cfg.method)
             .map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
-        let obstacles = vec![scenario.start.obstacle];
+        let obstacles = scenario.obstacles();
         let cs = &cfg.case;
         let disks = obstacles.iter().map(|o| cs.disk(*o)).collect();
         let mut filter = DcbfFilter::new(

@@ -24,10 +24,7 @@ fn scenario_file(dir: &Path, count: usize, seed: u64) -> PathBuf {
         .sample_many(&cs, seed, count)
         .into_iter()
         .enumerate()
-        .map(|(i, start)| Scenario {
-            start,
-            seed: seed * 1000 + i as u64,
-        })
+        .map(|(i, start)| Scenario::new(start, seed * 1000 + i as u64))
         .collect();
     let path = dir.join("scenarios.json");
     fs::write(&path, scenarios_to_json(&scenarios)).unwrap();
@@ -207,6 +204,17 @@ fn invalid_scenario_entries_are_rejected_before_anything_runs() {
             "unknown field `extra`",
         ),
         ("not json".to_string(), "scenario file"),
+        (
+            format!(
+                r#"{{"scenarios": [{good}, {{"ego": {{"px": -40, "py": 0}}, "extra_obstacles": [{{"y": 0}}]}}]}}"#
+            ),
+            "scenario 1: extra_obstacles[0].x is required",
+        ),
+        (
+            r#"{"scenarios": [{"ego": {"px": -40, "py": 0}, "extra_obstacles": [{"x": -30}]}]}"#
+                .to_string(),
+            "(obstacle 1)",
+        ),
     ];
     for (i, (text, expected)) in cases.iter().enumerate() {
         let path = dir.join(format!("bad{i}.json"));
@@ -266,7 +274,11 @@ fn model_dir(dir: &Path, name: &str) -> PathBuf {
     let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 8).unwrap();
     let path = dir.join(name);
     fs::create_dir_all(&path).unwrap();
-    fs::write(path.join("model.safetensors"), policy.to_safetensors().unwrap()).unwrap();
+    fs::write(
+        path.join("model.safetensors"),
+        policy.to_safetensors().unwrap(),
+    )
+    .unwrap();
     fs::write(path.join("model.json"), policy.config().to_json()).unwrap();
     path
 }
@@ -280,7 +292,19 @@ fn a_model_folder_drives_both_controllers_and_a_bad_one_is_named() {
     let reference = format!("model:{}", model.display());
     for controller in ["dcbf", "node"] {
         let out = dir.join(controller);
-        simulate(&["--scenarios", s, "--controller", controller, "--reference", &reference, "--noise", "0.4", "--out", out.to_str().unwrap()]).unwrap();
+        simulate(&[
+            "--scenarios",
+            s,
+            "--controller",
+            controller,
+            "--reference",
+            &reference,
+            "--noise",
+            "0.4",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .unwrap();
         let sum = summary(&out);
         assert_eq!(sum["episodes"], 6);
         if controller == "dcbf" {
@@ -291,16 +315,74 @@ fn a_model_folder_drives_both_controllers_and_a_bad_one_is_named() {
     // A missing file and a damaged tensor are errors that name them; nothing is written.
     fs::remove_file(model.join("model.safetensors")).unwrap();
     let out = dir.join("missing");
-    let err = format!("{:#}", simulate(&["--scenarios", s, "--controller", "dcbf", "--reference", &reference, "--out", out.to_str().unwrap()]).unwrap_err());
+    let err = format!(
+        "{:#}",
+        simulate(&[
+            "--scenarios",
+            s,
+            "--controller",
+            "dcbf",
+            "--reference",
+            &reference,
+            "--out",
+            out.to_str().unwrap()
+        ])
+        .unwrap_err()
+    );
     assert!(err.contains("model.safetensors"), "{err}");
     assert!(!out.exists());
     let model = model_dir(&dir, "model");
-    let mut json: serde_json::Value = serde_json::from_slice(&fs::read(model.join("model.json")).unwrap()).unwrap();
+    let mut json: serde_json::Value =
+        serde_json::from_slice(&fs::read(model.join("model.json")).unwrap()).unwrap();
     json["layers"] = serde_json::json!([104, 128, 256, 64, 8, 2]);
     json["input_mean"] = serde_json::json!(vec![0.0; 104]);
     fs::write(model.join("model.json"), serde_json::to_vec(&json).unwrap()).unwrap();
-    let err = format!("{:#}", simulate(&["--scenarios", s, "--controller", "dcbf", "--reference", &reference, "--out", out.to_str().unwrap()]).unwrap_err());
+    let err = format!(
+        "{:#}",
+        simulate(&[
+            "--scenarios",
+            s,
+            "--controller",
+            "dcbf",
+            "--reference",
+            &reference,
+            "--out",
+            out.to_str().unwrap()
+        ])
+        .unwrap_err()
+    );
     assert!(err.contains("l3.weight"), "{err}");
     assert!(!out.exists());
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn two_obstacles_each_get_a_row_and_the_dcbf_keeps_clear_of_both() {
+    let dir = temp_dir("two");
+    let path = dir.join("two.json");
+    fs::write(&path, r#"{"scenarios": [
+        {"ego": {"px": -30, "py": 0, "v": 22}, "obstacle": {"x": 0, "y": 0, "v": 9}, "extra_obstacles": [{"x": 45, "v": 10}]},
+        {"ego": {"px": -40, "py": 1, "v": 18}, "obstacle": {"x": 0, "y": 0, "v": 11}, "extra_obstacles": [{"x": 60, "y": 0, "v": 8}]}
+    ]}"#).unwrap();
+    for reference in ["adversarial", "random", "zero"] {
+        let out = dir.join(reference);
+        simulate(&[
+            "--scenarios",
+            path.to_str().unwrap(),
+            "--controller",
+            "dcbf",
+            "--reference",
+            reference,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .unwrap();
+        let sum = summary(&out);
+        assert_eq!(sum["collisions"], 0, "{reference}: {sum}");
+        assert!(
+            sum["safety"].as_f64().unwrap() >= -1e-3,
+            "{reference}: {sum}"
+        );
+    }
     let _ = fs::remove_dir_all(&dir);
 }

@@ -106,7 +106,7 @@ mod tests {
             controller: Controller::Dcbf,
         };
         let mut sim =
-            Simulation::new(cfg, &Scenario { start, seed: 9 }, ReferenceSpec::Random).unwrap();
+            Simulation::new(cfg, &Scenario::new(start, 9), ReferenceSpec::Random).unwrap();
         sim.run().unwrap();
         let text = to_csv(sim.samples());
         let rows = parse_csv(&text, "episode").unwrap();

@@ -7,11 +7,13 @@ pub mod files;
 mod generate;
 mod scenarios;
 mod simulate;
+mod soak;
 
 pub use audit::{AuditArgs, SolverKind};
 pub use generate::GenerateArgs;
 pub use scenarios::ScenariosArgs;
 pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
+pub use soak::SoakArgs;
 
 use clap::{Parser, Subcommand};
 use std::io::Write;
@@ -40,6 +42,9 @@ pub enum Command {
     /// Generate expert data: the NMPC in closed loop from seeded starts, one safetensors file
     /// per episode and a manifest (resumable).
     Generate(GenerateArgs),
+    /// The safety guarantee at scale: 10,000 seeded dCBF episodes over references, LiDAR noise up
+    /// to 60 %, one or two obstacles and both integrators, every 0.01 s sample audited.
+    Soak(SoakArgs),
 }
 
 /// Runs a parsed command line, writing its report to `out`.
@@ -49,5 +54,6 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Simulate(args) => simulate::run(args, out),
         Command::Scenarios(args) => scenarios::run(args, out),
         Command::Generate(args) => generate::run(args, out),
+        Command::Soak(args) => soak::run(args, out),
     }
 }

@@ -36,10 +36,7 @@ pub fn sample(count: usize, seed: u64) -> anyhow::Result<Vec<Scenario>> {
     Ok(starts
         .into_iter()
         .enumerate()
-        .map(|(i, start)| Scenario {
-            start,
-            seed: seed.wrapping_mul(100_000).wrapping_add(i as u64),
-        })
+        .map(|(i, start)| Scenario::new(start, seed.wrapping_mul(100_000).wrapping_add(i as u64)))
         .collect())
 }
 

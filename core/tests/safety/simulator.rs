@@ -14,7 +14,7 @@ fn scenario(seed: u64) -> Scenario {
     let start = StartSampler::default()
         .sample_many(&CaseStudy::default(), seed, 1)
         .remove(0);
-    Scenario { start, seed }
+    Scenario::new(start, seed)
 }
 
 fn config(controller: Controller, noise: f64, method: Method) -> SimConfig {
