@@ -17,8 +17,8 @@
 //! `S̃ ν = Ã x` with `S̃ = Ã Ãᵀ` (unit diagonal), `d_λ,i = σᵢ νᵢ`,
 //! `d_z = D⁻¹ (x − Ãᵀν)`.
 
-use super::problem::{check_finite, check_len, normalise_row, RowClass};
-use super::{QpError, QpProblem, QpSolution};
+use super::problem::{check_finite, check_len, loosened_slack, normalise_row, RowClass};
+use super::{QpError, QpProblem, QpSolution, QpStatus, RowKind};
 
 /// A row is active when its multiplier, measured in the `H⁻¹` norm of the row
 /// (`λᵢ ‖G_i‖_{H⁻¹}`), exceeds this fraction of the largest such multiplier.
@@ -87,9 +87,9 @@ impl QpGrad {
 /// Backward pass: given `grad_yhat = ∂L/∂ŷ` at the solution `sol` of `p`, writes
 /// `∂L/∂y`, `∂L/∂G`, `∂L/∂h` and `∂L/∂H` (diagonal) into `out`.
 ///
-/// For a [`Relaxed`](super::QpStatus::Relaxed) solution this differentiates phase 2:
-/// the safety rows' right-hand sides are `hᵢ + s` with the slack `s` held constant
-/// (so `∂L/∂hᵢ` is also the sensitivity to the loosened right-hand side).
+/// For a [`Relaxed`](super::QpStatus::Relaxed) solution this differentiates the layer as it
+/// computes it: phase 2 with the safety rows' right-hand sides loosened to `hᵢ + L(s*)`, and the
+/// phase-1 slack `s*` itself as a function of the data (see [`chain_slack`]).
 /// Linearly dependent active rows are handled by a ridge-regularised Schur complement
 /// (approximately the least-squares / minimum-norm multiplier sensitivity).
 pub fn backward(
@@ -133,7 +133,156 @@ pub fn backward(
         out.dweights[j] = -dz * (sol.yhat[j] - p.y[j]);
         out.dy[j] = p.weights[j] * dz;
     }
+    if let QpStatus::Relaxed { slack } = sol.status {
+        chain_slack(p, sol, slack, out);
+    }
     out.check_finite()
+}
+
+/// Adds the dependence of the phase-1 slack on the data to a relaxed solution's gradient.
+///
+/// `s* = min s` s.t. `G_i ŷ − s ≤ h_i` (safety rows), `G_i ŷ ≤ h_i` (hard rows) is a linear
+/// programme; by its sensitivity (envelope) theorem, with the multipliers `μ ≥ 0` of the rows
+/// that are tight at the optimum (`Σ μ_i G_i = 0`, `Σ_{safety} μ_i = 1`),
+/// `∂s*/∂h_i = −μ_i` and `∂s*/∂G_ij = μ_i ŷ_j`. Phase 2 sees `s*` through the loosened
+/// right-hand sides `h_i + L(s*)` of the safety rows, whose sensitivities `∂L/∂h_i` the phase-2
+/// pass has just computed, so the loss moves with `s*` at the rate
+/// `T = L'(s*) Σ_{safety} ∂L/∂h_i`. The loosened polytope is a neighbourhood of the LP's optimal
+/// vertex. The vertex and its multipliers come from its `n + 1` tight rows; where no such
+/// vertex is found (a degenerate optimum), the slack is held constant and only phase 2 is
+/// differentiated. Allocates: it runs only for relaxed solutions.
+fn chain_slack(p: &QpProblem<'_>, sol: &QpSolution, slack: f64, out: &mut QpGrad) {
+    let (n, r) = (p.n(), p.rows());
+    let l_prime = (loosened_slack(2.0 * slack) - loosened_slack(slack)) / slack;
+    let total: f64 = (0..r)
+        .filter(|&i| p.kinds[i] == RowKind::Safety)
+        .map(|i| out.dh[i])
+        .sum::<f64>()
+        * l_prime;
+    if total == 0.0 {
+        return;
+    }
+    // The LP's optimal vertex: the first n + 1 rows, in order of their scaled residual at
+    // (ŷ, s*), whose columns (G_i, [safety]) are independent. ŷ lies within the loosening margin
+    // of the vertex, but along an edge that can be far in ŷ, so no fixed threshold tells the
+    // tight rows; the candidate vertex is accepted only if it reproduces s*, is feasible and its
+    // multipliers are nonnegative.
+    let m = n + 1;
+    let col = |i: usize, a: usize| -> f64 {
+        if a < n {
+            p.row(i)[a]
+        } else if p.kinds[i] == RowKind::Safety {
+            1.0
+        } else {
+            0.0
+        }
+    };
+    let mut order: Vec<(f64, usize)> = (0..r)
+        .map(|i| {
+            let shift = if p.kinds[i] == RowKind::Safety {
+                slack
+            } else {
+                0.0
+            };
+            let residual = p.h[i] + shift - dot(p.row(i), &sol.yhat);
+            let norm = (0..m).map(|a| col(i, a).powi(2)).sum::<f64>().sqrt();
+            (residual.abs() / norm.max(f64::MIN_POSITIVE), i)
+        })
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut basis: Vec<Vec<f64>> = Vec::with_capacity(m);
+    let mut tight: Vec<usize> = Vec::with_capacity(m);
+    for &(_, i) in &order {
+        let mut v: Vec<f64> = (0..m).map(|a| col(i, a)).collect();
+        let norm0 = dot(&v, &v).sqrt();
+        for q in &basis {
+            let c = dot(&v, q);
+            v.iter_mut().zip(q).for_each(|(x, qk)| *x -= c * qk);
+        }
+        let norm = dot(&v, &v).sqrt();
+        if norm > 1e-9 * norm0 {
+            v.iter_mut().for_each(|x| *x /= norm);
+            basis.push(v);
+            tight.push(i);
+            if tight.len() == m {
+                break;
+            }
+        }
+    }
+    if tight.len() < m {
+        return;
+    }
+    // The vertex: Σ_j G_ij v_j − [safety_i] s = h_i on the tight rows.
+    let mut a: Vec<f64> = tight
+        .iter()
+        .flat_map(|&i| (0..m).map(move |c| if c < n { col(i, c) } else { -col(i, c) }))
+        .collect();
+    let mut vertex: Vec<f64> = tight.iter().map(|&i| p.h[i]).collect();
+    if !solve_square(&mut a, &mut vertex, m) {
+        return;
+    }
+    // Multipliers: Σ_tight μ_i (G_i, [safety_i]) = (0, 1).
+    let mut mt: Vec<f64> = (0..m)
+        .flat_map(|c| tight.iter().map(move |&i| col(i, c)))
+        .collect();
+    let mut mu = vec![0.0; m];
+    mu[n] = 1.0;
+    if !solve_square(&mut mt, &mut mu, m) {
+        return;
+    }
+    let (v, s_vertex) = (&vertex[..n], vertex[n]);
+    let y_norm = dot(v, v).sqrt();
+    let feasible = (0..r).all(|i| {
+        let shift = if p.kinds[i] == RowKind::Safety {
+            s_vertex
+        } else {
+            0.0
+        };
+        let scale = p.h[i].abs() + shift.abs() + dot(p.row(i), p.row(i)).sqrt() * y_norm;
+        dot(p.row(i), v) - p.h[i] - shift <= 1e-9 * scale.max(1.0)
+    });
+    let mu_scale = mu.iter().fold(0.0_f64, |x, m| x.max(m.abs()));
+    if (s_vertex - slack).abs() > 1e-6 * (1.0 + slack)
+        || !feasible
+        || mu.iter().any(|&m| m < -1e-9 * mu_scale)
+    {
+        return;
+    }
+    for (k, &i) in tight.iter().enumerate() {
+        out.dh[i] -= total * mu[k];
+        for j in 0..n {
+            out.dg[i * n + j] += total * mu[k] * v[j];
+        }
+    }
+}
+
+/// Solves the square system `a x = b` (row-major `k × k`) in place by Gaussian elimination with
+/// partial pivoting; `false` if it is singular.
+fn solve_square(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
+    for c in 0..k {
+        let pivot = (c..k).max_by(|&x, &y| a[x * k + c].abs().total_cmp(&a[y * k + c].abs()));
+        let Some(pr) = pivot.filter(|&pr| a[pr * k + c].abs() > 1e-300) else {
+            return false;
+        };
+        if pr != c {
+            for j in 0..k {
+                a.swap(pr * k + j, c * k + j);
+            }
+            b.swap(pr, c);
+        }
+        for r in c + 1..k {
+            let f = a[r * k + c] / a[c * k + c];
+            for j in c..k {
+                a[r * k + j] -= f * a[c * k + j];
+            }
+            b[r] -= f * b[c];
+        }
+    }
+    for c in (0..k).rev() {
+        let s: f64 = (c + 1..k).map(|j| a[c * k + j] * b[j]).sum();
+        b[c] = (b[c] - s) / a[c * k + c];
+    }
+    b.iter().all(|x| x.is_finite())
 }
 
 /// Collects the strongly active rows with their unit rows `ãᵢ` and scales `σᵢ`.

@@ -383,6 +383,12 @@ fn nondegenerate(rng: &mut ChaCha8Rng, n: usize, active: usize) -> Prob {
 }
 
 fn fd_check(p: &Prob, c: &[f64], ctx: &str) {
+    fd_check_with_floor(p, c, ctx, 1e-3);
+}
+
+/// `fd_check` with the absolute floor of the tolerance at `floor` times 1e-5 times the largest
+/// gradient component.
+fn fd_check_with_floor(p: &Prob, c: &[f64], ctx: &str, floor: f64) {
     let mut dense = DenseQp::new();
     let loss = |q: &Prob| -> f64 {
         let mut d = DenseQp::new();
@@ -414,7 +420,7 @@ fn fd_check(p: &Prob, c: &[f64], ctx: &str) {
             let fd = (up - dn) / (2.0 * eps);
             let err = (an_k - fd).abs();
             assert!(
-                err <= 1e-5 * fd.abs().max(1e-3 * scale),
+                err <= 1e-5 * fd.abs().max(floor * scale),
                 "{ctx}: d{name}[{k}] analytic {an_k} vs fd {fd}\n{p:?}"
             );
         }
@@ -788,5 +794,32 @@ fn solution_buffers_are_reused() {
                 (out.yhat.as_ptr(), out.lambda.as_ptr(), out.active.as_ptr())
             );
         }
+    }
+}
+
+/// The relaxed solution is differentiated as the whole layer computes it: the slack `s*` of
+/// phase 1 moves with the data too (its LP sensitivity), not only phase 2.
+#[wasm_bindgen_test(unsupported = test)]
+fn backward_of_relaxed_solutions_matches_central_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let mut dense = DenseQp::new();
+    let mut checked = 0;
+    while checked < 200 {
+        let p = dcbf(&mut rng);
+        let Ok(sol) = solve_with(&mut dense, &p) else {
+            continue;
+        };
+        let QpStatus::Relaxed { slack } = sol.status else {
+            continue;
+        };
+        // Skip near-degenerate vertices, where the derivative is one-sided.
+        if slack < 1e-3 {
+            continue;
+        }
+        let c: Vec<f64> = (0..p.y.len()).map(|_| unif(&mut rng, -1.0, 1.0)).collect();
+        // Phase 2 runs in the polytope loosened by s*·1e-6 + 1e-9 around the LP's vertex, which
+        // moves ŷ at that order: the absolute floor is 1e-5 of the largest component.
+        fd_check_with_floor(&p, &c, &format!("relaxed #{checked} s*={slack}"), 1.0);
+        checked += 1;
     }
 }
