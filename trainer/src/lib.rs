@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod episode_csv;
 pub mod files;
 mod generate;
+pub mod model;
 mod scenarios;
 mod simulate;
 mod soak;

@@ -1,0 +1,5 @@
+//! The trainable model in candle: the policy network πθ (whose file `dcbf-core` reads) and the
+//! BarrierNet layer as a custom op whose forward and backward call `dcbf-core`.
+
+pub mod barrier_op;
+pub mod policy_net;
