@@ -17,6 +17,7 @@
 //! `S̃ ν = Ã x` with `S̃ = Ã Ãᵀ` (unit diagonal), `d_λ,i = σᵢ νᵢ`,
 //! `d_z = D⁻¹ (x − Ãᵀν)`.
 
+use super::linalg::{dot, gauss_solve};
 use super::problem::{check_finite, check_len, loosened_slack, normalise_row, RowClass};
 use super::{QpError, QpProblem, QpSolution, QpStatus, RowKind};
 
@@ -218,7 +219,7 @@ fn chain_slack(p: &QpProblem<'_>, sol: &QpSolution, slack: f64, out: &mut QpGrad
         .flat_map(|&i| (0..m).map(move |c| if c < n { col(i, c) } else { -col(i, c) }))
         .collect();
     let mut vertex: Vec<f64> = tight.iter().map(|&i| p.h[i]).collect();
-    if !solve_square(&mut a, &mut vertex, m) {
+    if !gauss_solve(&mut a, m, &mut vertex) {
         return;
     }
     // Multipliers: Σ_tight μ_i (G_i, [safety_i]) = (0, 1).
@@ -227,7 +228,7 @@ fn chain_slack(p: &QpProblem<'_>, sol: &QpSolution, slack: f64, out: &mut QpGrad
         .collect();
     let mut mu = vec![0.0; m];
     mu[n] = 1.0;
-    if !solve_square(&mut mt, &mut mu, m) {
+    if !gauss_solve(&mut mt, m, &mut mu) {
         return;
     }
     let (v, s_vertex) = (&vertex[..n], vertex[n]);
@@ -254,35 +255,6 @@ fn chain_slack(p: &QpProblem<'_>, sol: &QpSolution, slack: f64, out: &mut QpGrad
             out.dg[i * n + j] += total * mu[k] * v[j];
         }
     }
-}
-
-/// Solves the square system `a x = b` (row-major `k × k`) in place by Gaussian elimination with
-/// partial pivoting; `false` if it is singular.
-fn solve_square(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
-    for c in 0..k {
-        let pivot = (c..k).max_by(|&x, &y| a[x * k + c].abs().total_cmp(&a[y * k + c].abs()));
-        let Some(pr) = pivot.filter(|&pr| a[pr * k + c].abs() > 1e-300) else {
-            return false;
-        };
-        if pr != c {
-            for j in 0..k {
-                a.swap(pr * k + j, c * k + j);
-            }
-            b.swap(pr, c);
-        }
-        for r in c + 1..k {
-            let f = a[r * k + c] / a[c * k + c];
-            for j in c..k {
-                a[r * k + j] -= f * a[c * k + j];
-            }
-            b[r] -= f * b[c];
-        }
-    }
-    for c in (0..k).rev() {
-        let s: f64 = (c + 1..k).map(|j| a[c * k + j] * b[j]).sum();
-        b[c] = (b[c] - s) / a[c * k + c];
-    }
-    b.iter().all(|x| x.is_finite())
 }
 
 /// Collects the strongly active rows with their unit rows `ãᵢ` and scales `σᵢ`.
@@ -345,10 +317,6 @@ fn solve_multiplier_sensitivity(out: &mut QpGrad) {
         }
     }
     out.nu.iter_mut().for_each(|v| *v = 0.0);
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Factors the row-major `k × k` symmetric matrix `s = L Lᵀ` in place and overwrites

@@ -25,6 +25,7 @@
 //! the hard rows; phase 2 is the same projection with the safety rows loosened by
 //! [`loosened_slack`]`(s*)`.
 
+use super::linalg::dot;
 use super::problem::{normalise_row, weight_scale, RowClass};
 use super::{loosened_slack, QpError, QpProblem, QpSolution, QpSolver, QpStatus, RowKind};
 
@@ -179,10 +180,6 @@ impl Default for ActiveSet {
             dual: [0.0; M],
         }
     }
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Givens rotation `(c, s)` with `c x + s y = ρ`, `−s x + c y = 0`.

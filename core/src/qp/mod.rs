@@ -30,6 +30,7 @@ mod backward;
 mod clarabel;
 mod dense;
 mod error;
+mod linalg;
 mod problem;
 mod solution;
 
