@@ -30,6 +30,33 @@ impl SimRng {
     }
 }
 
+/// splitmix64 (Steele, Lea, Flood 2014): the tiny portable generator that draws
+/// [`crate::policy::Policy::random`]'s weights, so that the trainer can draw the same network.
+#[derive(Clone, Debug)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// The stream for `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+
+    /// The next 64-bit word.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform on `[−bound, bound)` from the top 24 bits (exact in f32).
+    pub fn uniform(&mut self, bound: f32) -> f32 {
+        let u = (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+        (2.0 * u - 1.0) * bound
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,6 @@
 //! The network itself: loading from safetensors bytes, the forward pass, export, random init.
 
+use crate::rng::SplitMix64;
 use std::fmt;
 
 use safetensors::tensor::TensorView;
@@ -193,25 +194,6 @@ fn f32_bytes(values: &[f32]) -> Vec<u8> {
     values.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
-/// splitmix64 (Steele, Lea, Flood 2014): a tiny, portable, seedable generator.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform on [−bound, bound) from the top 24 bits (exact in f32).
-    fn uniform(&mut self, bound: f32) -> f32 {
-        let u = (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
-        (2.0 * u - 1.0) * bound
-    }
-}
-
 impl Policy {
     /// Loads a model from the bytes of `model.json` and `model.safetensors`.
     ///
@@ -272,7 +254,7 @@ impl Policy {
     /// theta_head.bias. The same seed gives the same network on every platform.
     pub fn random(config: ModelConfig, seed: u64) -> Result<Self, PolicyError> {
         config.validate()?;
-        let mut rng = SplitMix64(seed);
+        let mut rng = SplitMix64::new(seed);
         let mut dense = Vec::with_capacity(config.layers.len() - 1);
         for pair in config.layers.windows(2) {
             let (n_in, n_out) = (pair[0], pair[1]);

@@ -14,6 +14,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use dcbf_core::policy::{Activation, ModelConfig, ThetaP, OUTPUT_DIM};
+use dcbf_core::rng::SplitMix64;
 
 /// The policy network: an MLP with an optional ϑp head.
 #[derive(Debug, Clone)]
@@ -129,26 +130,6 @@ pub fn save_model(varmap: &VarMap, config: &ModelConfig, dir: &Path) -> Result<(
     Ok(())
 }
 
-/// splitmix64: the same generator and the same bit-to-float mapping as
-/// `dcbf_core::policy::Policy::random`.
-#[derive(Debug, Clone)]
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn uniform(&mut self, bound: f32) -> f32 {
-        let u = (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
-        (2.0 * u - 1.0) * bound
-    }
-}
-
 /// Overwrites the variables of a [`PolicyNet`] of `config` held in `varmap` with seeded
 /// values (candle's CPU generator cannot be seeded): every weight and bias of a layer with `n`
 /// inputs uniform on [−1/√n, 1/√n), drawn from splitmix64(`seed`) in the order l0.weight
@@ -156,7 +137,7 @@ impl SplitMix64 {
 /// scheme of `dcbf_core::policy::Policy::random`, so the same seed gives the same network.
 /// Each variable keeps its dtype; a missing variable is an error.
 pub fn seed_varmap(varmap: &mut VarMap, config: &ModelConfig, seed: u64) -> Result<()> {
-    let mut rng = SplitMix64(seed);
+    let mut rng = SplitMix64::new(seed);
     let mut entries: Vec<(String, Vec<usize>, f32)> = Vec::new();
     for (i, pair) in config.layers.windows(2).enumerate() {
         let bound = 1.0 / (pair[0] as f32).sqrt();
@@ -219,7 +200,7 @@ mod tests {
     }
 
     fn inputs(n: usize, count: usize, seed: u64) -> Vec<Vec<f32>> {
-        let mut rng = SplitMix64(seed);
+        let mut rng = SplitMix64::new(seed);
         (0..count)
             .map(|_| (0..n).map(|_| 1.0 + rng.uniform(3.0)).collect())
             .collect()
