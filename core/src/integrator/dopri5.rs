@@ -21,76 +21,200 @@ fn scaled(x: f64, sk: f64) -> f64 {
     }
 }
 
-/// Hairer's initial step (`HINIT` of `dopri5.f`, HNW I, §II.4) with
-/// the RMS norm of the error test: `h0 = 0.01·‖y0‖/‖f0‖`, one explicit Euler
-/// step to estimate `‖y''‖`, then `h = min(100·h0, (0.01/max(‖y''‖, ‖f0‖))^(1/5))`.
-/// Costs one evaluation of `f` (at `t0 + h0`); `y1` and `f1` are scratch.
-#[allow(clippy::too_many_arguments)]
-fn initial_step<R: OdeRhs + ?Sized>(
-    rhs: &mut R,
-    stats: &mut Stats,
-    options: &Dopri5Options,
+/// The step-size control of the adaptive DOPRI5 integration, apart from the stages.
+///
+/// [`Method::Dopri5`](crate::integrator::Method::Dopri5) drives it with `f64` stages; the
+/// trainer drives the same controller with autograd tensors as stages, so that both take the
+/// same decisions from the same numbers. The protocol for one call `t0 → t1`:
+///
+/// 1. [`Dopri5Control::new`]; if [`Dopri5Control::needs_initial_step`], evaluate `f1 = f(t0 +
+///    h0, y0 + h0·f0)` at `h0 = `[`Dopri5Control::initial_probe`]`(y0, f0)` and call
+///    [`Dopri5Control::set_initial_step`].
+/// 2. Loop: `(t, h) = `[`Dopri5Control::next_step`]`()?`; compute the stages and `y_new`;
+///    `err = `[`Dopri5Control::error_norm`]; on [`Dopri5Control::decide`]`(err)?` =
+///    [`StepDecision::Accept`] take `y_new` (and stop when it says `last`), on
+///    [`StepDecision::Reject`] retry from the same `(t, y)`.
+#[derive(Debug, Clone)]
+pub struct Dopri5Control {
+    options: Dopri5Options,
     h_max: f64,
-    t0: f64,
-    y0: &[f64],
-    f0: &[f64],
-    y1: &mut [f64],
-    f1: &mut [f64],
-) -> Result<f64, IntegrateError> {
-    let n = y0.len() as f64;
-    let sk = |i: usize| options.atol + options.rtol * y0[i].abs();
-    let mean_sq = |v: &dyn Fn(usize) -> f64| (0..y0.len()).map(|i| v(i) * v(i)).sum::<f64>() / n;
-    let dnf = mean_sq(&|i| scaled(f0[i], sk(i)));
-    let dny = mean_sq(&|i| scaled(y0[i], sk(i)));
-    let fallback = 1e-6_f64.min(h_max);
-    let usable = |h: f64| {
+    t1: f64,
+    t: f64,
+    h: f64,
+    last: bool,
+    err_old: f64,
+    after_reject: bool,
+    attempts: usize,
+}
+
+/// What [`Dopri5Control::decide`] concluded about the step just tried.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepDecision {
+    /// Take `y_new`; the integration now stands at `t`, and `last` means it reached `t1`.
+    Accept {
+        /// The time reached.
+        t: f64,
+        /// Whether `t == t1`.
+        last: bool,
+    },
+    /// Retry from the same state with a smaller step.
+    Reject,
+}
+
+impl Dopri5Control {
+    /// The controller for one integration from `t0` to `t1 > t0`.
+    pub fn new(options: &Dopri5Options, t0: f64, t1: f64) -> Self {
+        let h_max = options.h_max.min(t1 - t0);
+        let h = match options.h_init {
+            Some(h) => h.min(h_max).max(options.h_min),
+            None => f64::NAN,
+        };
+        Self {
+            options: *options,
+            h_max,
+            t1,
+            t: t0,
+            h,
+            last: false,
+            err_old: 1e-4,
+            after_reject: false,
+            attempts: 0,
+        }
+    }
+
+    /// Whether the first step still has to be chosen by Hairer's `hinit`.
+    pub fn needs_initial_step(&self) -> bool {
+        self.h.is_nan()
+    }
+
+    fn sk(&self, y0: &[f64], i: usize) -> f64 {
+        self.options.atol + self.options.rtol * y0[i].abs()
+    }
+
+    fn mean_sq(n: usize, v: impl Fn(usize) -> f64) -> f64 {
+        (0..n).map(|i| v(i) * v(i)).sum::<f64>() / n as f64
+    }
+
+    fn usable(&self, h: f64) -> f64 {
         if h > 0.0 && h.is_finite() {
             h
         } else {
-            fallback
+            1e-6_f64.min(self.h_max)
         }
-    };
-    let h0 = if dnf <= 1e-10 || dny <= 1e-10 {
-        1e-6
-    } else {
-        (dny / dnf).sqrt() * 0.01
-    };
-    let h0 = usable(h0.min(h_max));
-    for i in 0..y0.len() {
-        y1[i] = y0[i] + h0 * f0[i];
     }
-    eval(rhs, stats, t0 + h0, y1, f1)?;
-    let der2 = mean_sq(&|i| scaled(f1[i] - f0[i], sk(i))).sqrt() / h0;
-    let der12 = der2.max(dnf.sqrt());
-    let h1 = if der12 <= 1e-15 {
-        (h0 * 1e-3).max(1e-6)
-    } else {
-        libm::pow(0.01 / der12, 1.0 / 5.0)
-    };
-    Ok(usable((100.0 * h0).min(h1).min(h_max)))
-}
 
-/// RMS norm of the scaled local error estimate `h Σ e_i k_i`.
-fn error_norm(
-    options: &Dopri5Options,
-    h: f64,
-    y: &[f64],
-    y_new: &[f64],
-    f0: &[f64],
-    k: &[f64],
-) -> f64 {
-    let n = y.len();
-    let mut sum = 0.0;
-    for i in 0..n {
-        let mut est = DOPRI5_E[0] * f0[i];
-        for (j, &e) in DOPRI5_E.iter().enumerate().skip(1) {
-            est += e * k[(j - 1) * n + i];
-        }
-        let sk = options.atol + options.rtol * y[i].abs().max(y_new[i].abs());
-        let r = scaled(h * est, sk);
-        sum += r * r;
+    /// Hairer's initial step (`HINIT` of `dopri5.f`, HNW I, §II.4), first half: the probe
+    /// `h0 = 0.01·‖y0‖/‖f0‖` (RMS norm of the error test) at which `f1 = f(t0 + h0, y0 +
+    /// h0·f0)` is to be evaluated.
+    pub fn initial_probe(&self, y0: &[f64], f0: &[f64]) -> f64 {
+        let n = y0.len();
+        let dnf = Self::mean_sq(n, |i| scaled(f0[i], self.sk(y0, i)));
+        let dny = Self::mean_sq(n, |i| scaled(y0[i], self.sk(y0, i)));
+        let h0 = if dnf <= 1e-10 || dny <= 1e-10 {
+            1e-6
+        } else {
+            (dny / dnf).sqrt() * 0.01
+        };
+        self.usable(h0.min(self.h_max))
     }
-    (sum / n as f64).sqrt()
+
+    /// Second half of `HINIT`: from `f1` at the probe `h0`, estimate `‖y''‖` and set the first
+    /// step `h = min(100·h0, (0.01/max(‖y''‖, ‖f0‖))^(1/5))`.
+    pub fn set_initial_step(&mut self, h0: f64, y0: &[f64], f0: &[f64], f1: &[f64]) {
+        let n = y0.len();
+        let dnf = Self::mean_sq(n, |i| scaled(f0[i], self.sk(y0, i)));
+        let der2 = Self::mean_sq(n, |i| scaled(f1[i] - f0[i], self.sk(y0, i))).sqrt() / h0;
+        let der12 = der2.max(dnf.sqrt());
+        let h1 = if der12 <= 1e-15 {
+            (h0 * 1e-3).max(1e-6)
+        } else {
+            libm::pow(0.01 / der12, 1.0 / 5.0)
+        };
+        self.h = self
+            .usable((100.0 * h0).min(h1).min(self.h_max))
+            .min(self.h_max)
+            .max(self.options.h_min);
+    }
+
+    /// The next step to try, `(t, h)`; the last step is clipped to end exactly at `t1` (as in
+    /// `dopri5.f`, when `t + 1.01·h ≥ t1`). Errors when the attempts run out or `h` underflows.
+    pub fn next_step(&mut self) -> Result<(f64, f64), IntegrateError> {
+        let (t, h) = (self.t, self.h);
+        if self.attempts >= self.options.max_steps {
+            return Err(IntegrateError::MaxStepsExceeded {
+                t,
+                max_steps: self.options.max_steps,
+            });
+        }
+        if !(0.1 * h > t.abs() * f64::EPSILON) {
+            return Err(IntegrateError::StepSizeUnderflow { t, h });
+        }
+        self.last = t + 1.01 * h >= self.t1;
+        if self.last {
+            self.h = self.t1 - t;
+        }
+        self.attempts += 1;
+        Ok((t, self.h))
+    }
+
+    /// RMS norm of the scaled local error estimate `h Σ e_i k_i` of the step `y → y_new` of size
+    /// `h`; `f0` is the first stage and `k` the stages 2…7, `y.len()` values each.
+    pub fn error_norm(&self, h: f64, y: &[f64], y_new: &[f64], f0: &[f64], k: &[f64]) -> f64 {
+        let n = y.len();
+        let mut sum = 0.0;
+        for i in 0..n {
+            let mut est = DOPRI5_E[0] * f0[i];
+            for (j, &e) in DOPRI5_E.iter().enumerate().skip(1) {
+                est += e * k[(j - 1) * n + i];
+            }
+            sum += self.scaled_error(h * est, y[i], y_new[i]).powi(2);
+        }
+        (sum / n as f64).sqrt()
+    }
+
+    /// `|est| / (atol + rtol·max(|y|, |y_new|))` for one component's error estimate `est`.
+    pub fn scaled_error(&self, est: f64, y: f64, y_new: f64) -> f64 {
+        scaled(
+            est,
+            self.options.atol + self.options.rtol * y.abs().max(y_new.abs()),
+        )
+    }
+
+    /// Accepts the step just tried if `err ≤ 1` and chooses the next step size with the PI
+    /// controller, or rejects it and shrinks the step.
+    pub fn decide(&mut self, err: f64) -> Result<StepDecision, IntegrateError> {
+        let o = &self.options;
+        let expo = 0.2 - 0.75 * o.beta;
+        let fac11 = libm::pow(err, expo);
+        let h = self.h;
+        if err <= 1.0 {
+            let fac = (fac11 / libm::pow(self.err_old, o.beta) / o.safety)
+                .clamp(1.0 / o.fac_max, 1.0 / o.fac_min);
+            self.err_old = err.max(1e-4);
+            self.t = if self.last { self.t1 } else { self.t + h };
+            let mut h_new = (h / fac).min(self.h_max).max(o.h_min);
+            if self.after_reject {
+                h_new = h_new.min(h);
+            }
+            self.after_reject = false;
+            self.h = h_new;
+            Ok(StepDecision::Accept {
+                t: self.t,
+                last: self.last,
+            })
+        } else {
+            self.after_reject = true;
+            let h_new = h / (1.0 / o.fac_min).min(fac11 / o.safety);
+            if h_new < o.h_min {
+                return Err(IntegrateError::StepSizeUnderflow {
+                    t: self.t,
+                    h: h_new,
+                });
+            }
+            self.h = h_new;
+            Ok(StepDecision::Reject)
+        }
+    }
 }
 
 /// Fills `dense` with the coefficients `r1 … r5` of `CONTD5` for the step
@@ -155,67 +279,36 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     let tab = Tableau::dopri5();
     let n = y.len();
     let mut stats = Stats::default();
+    let mut control = Dopri5Control::new(options, t0, t1);
     eval(rhs, &mut stats, t0, y, f0)?;
-    let h_max = options.h_max.min(t1 - t0);
-    let mut h = match options.h_init {
-        Some(h) => h,
-        None => initial_step(rhs, &mut stats, options, h_max, t0, y, f0, ytmp, f_new)?,
+    if control.needs_initial_step() {
+        let h0 = control.initial_probe(y, f0);
+        for i in 0..n {
+            ytmp[i] = y[i] + h0 * f0[i];
+        }
+        eval(rhs, &mut stats, t0 + h0, ytmp, f_new)?;
+        control.set_initial_step(h0, y, f0, f_new);
     }
-    .min(h_max)
-    .max(options.h_min);
-    let expo = 0.2 - 0.75 * options.beta;
-    let mut err_old: f64 = 1e-4;
-    let mut after_reject = false;
-    let mut t = t0;
     loop {
-        if stats.accepted + stats.rejected >= options.max_steps {
-            return Err(IntegrateError::MaxStepsExceeded {
-                t,
-                max_steps: options.max_steps,
-            });
-        }
-        if 0.1 * h <= t.abs() * f64::EPSILON {
-            return Err(IntegrateError::StepSizeUnderflow { t, h });
-        }
-        let last = t + 1.01 * h >= t1;
-        if last {
-            h = t1 - t;
-        }
+        let (t, h) = control.next_step()?;
         rk_step(&tab, rhs, &mut stats, t, h, y, f0, k, ytmp, y_new)?;
-        let err = error_norm(options, h, y, y_new, f0, k);
-        let fac11 = libm::pow(err, expo);
-        if err <= 1.0 {
-            let fac = (fac11 / libm::pow(err_old, options.beta) / options.safety)
-                .clamp(1.0 / options.fac_max, 1.0 / options.fac_min);
-            err_old = err.max(1e-4);
-            stats.accepted += 1;
-            let t_new = if last { t1 } else { t + h };
-            if sampler.needs_between(t_new) {
-                dense_coefficients(h, y, y_new, f0, k, dense);
+        let err = control.error_norm(h, y, y_new, f0, k);
+        match control.decide(err)? {
+            StepDecision::Accept { t: t_new, last } => {
+                stats.accepted += 1;
+                if sampler.needs_between(t_new) {
+                    dense_coefficients(h, y, y_new, f0, k, dense);
+                }
+                sampler.emit_step(t, t_new, y_new, y_out, sample, |theta, out| {
+                    dense_eval(dense, theta, out)
+                });
+                y.copy_from_slice(y_new);
+                f0.copy_from_slice(&k[5 * n..6 * n]);
+                if last {
+                    return Ok(stats);
+                }
             }
-            sampler.emit_step(t, t_new, y_new, y_out, sample, |theta, out| {
-                dense_eval(dense, theta, out)
-            });
-            y.copy_from_slice(y_new);
-            f0.copy_from_slice(&k[5 * n..6 * n]);
-            t = t_new;
-            if last {
-                return Ok(stats);
-            }
-            let mut h_new = (h / fac).min(h_max).max(options.h_min);
-            if after_reject {
-                h_new = h_new.min(h);
-            }
-            after_reject = false;
-            h = h_new;
-        } else {
-            stats.rejected += 1;
-            after_reject = true;
-            let h_new = h / (1.0 / options.fac_min).min(fac11 / options.safety);
-            if h_new < options.h_min {
-                return Err(IntegrateError::StepSizeUnderflow { t, h: h_new });
-            }
-            h = h_new;
+            StepDecision::Reject => stats.rejected += 1,
         }
     }
 }

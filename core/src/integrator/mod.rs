@@ -44,7 +44,7 @@ mod sampling;
 mod stats;
 mod tableau;
 
-pub use dopri5::dopri5_fixed_steps;
+pub use dopri5::{dopri5_fixed_steps, Dopri5Control, StepDecision};
 pub use error::IntegrateError;
 pub use integrator::Integrator;
 pub use method::Method;

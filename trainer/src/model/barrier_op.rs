@@ -30,7 +30,11 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::hocbf::{BicycleDisk, DcbfRow, DcbfRowGrad, HocbfParams, RowSource};
-use dcbf_core::qp::{backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, RowKind};
+use dcbf_core::qp::{
+    backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
+};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 
 /// Columns of the per-sample problem row.
 pub mod col {
@@ -116,6 +120,30 @@ pub struct SampleSolve {
 pub struct BarrierOp {
     /// Case-study constants: wheelbase, disk radius and offset, control bounds and their gain.
     pub case: CaseStudy,
+    /// What the forward passes solved (shared by clones of the op).
+    pub counters: Arc<BarrierCounters>,
+}
+
+/// Counts over the samples the forward pass solved.
+#[derive(Debug, Default)]
+pub struct BarrierCounters {
+    /// Samples solved.
+    pub solved: AtomicUsize,
+    /// Samples whose dCBF row was active (the QP changed `y` through it).
+    pub safety_active: AtomicUsize,
+    /// Samples whose QP was infeasible and solved relaxed.
+    pub relaxed: AtomicUsize,
+}
+
+impl BarrierCounters {
+    /// `(solved, safety_active, relaxed)`, and resets them to zero.
+    pub fn take(&self) -> (usize, usize, usize) {
+        (
+            self.solved.swap(0, Ordering::Relaxed),
+            self.safety_active.swap(0, Ordering::Relaxed),
+            self.relaxed.swap(0, Ordering::Relaxed),
+        )
+    }
 }
 
 const KINDS: [RowKind; N_ROWS] = [
@@ -173,7 +201,10 @@ fn tensor_2d(t: &Tensor, what: &str) -> Result<(usize, usize, Vec<f64>)> {
 impl BarrierOp {
     /// The op for `case` (use `CaseStudy::default()` for the paper's numbers).
     pub fn new(case: CaseStudy) -> Self {
-        Self { case }
+        Self {
+            case,
+            counters: Arc::default(),
+        }
     }
 
     /// `u̇*` `[B, 2]` for references `y` `[B, 2]` and problem rows `problem` `[B, PROBLEM_DIM]`,
@@ -364,6 +395,14 @@ impl CustomOp2 for BarrierOp {
             )
             .map_err(|e| err(format!("sample {i}: {e}")))?;
             out.extend_from_slice(&work.solution.yhat);
+            let c = &self.counters;
+            c.solved.fetch_add(1, Ordering::Relaxed);
+            if work.solution.active[0] {
+                c.safety_active.fetch_add(1, Ordering::Relaxed);
+            }
+            if work.solution.status != QpStatus::Solved {
+                c.relaxed.fetch_add(1, Ordering::Relaxed);
+            }
         }
         let storage = match s1 {
             CpuStorage::F32(_) => CpuStorage::F32(out.iter().map(|&v| v as f32).collect()),
@@ -415,7 +454,6 @@ mod tests {
     use super::*;
     use candle_core::{Device, Var};
     use dcbf_core::filter::DcbfFilter;
-    use dcbf_core::qp::QpStatus;
 
     /// splitmix64, for seeded test data.
     struct Rng(u64);

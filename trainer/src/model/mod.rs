@@ -2,4 +2,7 @@
 //! BarrierNet layer as a custom op whose forward and backward call `dcbf-core`.
 
 pub mod barrier_op;
+pub mod ode;
 pub mod policy_net;
+pub mod synthesized;
+pub mod system_op;

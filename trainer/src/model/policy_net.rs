@@ -16,6 +16,9 @@ use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use dcbf_core::policy::{Activation, ModelConfig, ThetaP, OUTPUT_DIM};
 use dcbf_core::rng::SplitMix64;
 
+/// Inputs after the LiDAR block: `δ, a, θ, v`.
+pub const REST_DIM: usize = 4;
+
 /// The policy network: an MLP with an optional ϑp head.
 #[derive(Debug, Clone)]
 pub struct PolicyNet {
@@ -40,6 +43,12 @@ impl PolicyNet {
         config
             .validate()
             .map_err(|e| candle_core::Error::Msg(format!("invalid model config: {e}")))?;
+        if config.layers[0] <= REST_DIM {
+            candle_core::bail!(
+                "invalid model config: {} inputs leave no LiDAR block before the {REST_DIM} state inputs",
+                config.layers[0]
+            );
+        }
         let dtype = vb.dtype();
         let device = vb.device().clone();
         let mut layers = Vec::with_capacity(config.layers.len() - 1);
@@ -78,12 +87,51 @@ impl PolicyNet {
     /// to the weights' dtype). Returns `y` `[B, 2]` and, in ϑp head mode, `ϑp` `[B, 1]`
     /// (`None` in fixed mode: the constant is in the config).
     pub fn forward(&self, input: &Tensor) -> Result<(Tensor, Option<Tensor>)> {
-        let x = input.to_dtype(self.dtype)?;
-        let mut h = x.broadcast_sub(&self.mean)?.broadcast_div(&self.std)?;
+        let n_in = self.input_dim();
+        let n_prefix = n_in - REST_DIM;
+        let prefix = self.prefix(&input.narrow(1, 0, n_prefix)?)?;
+        self.forward_with_prefix(&prefix, &input.narrow(1, n_prefix, REST_DIM)?)
+    }
+
+    /// The first layer's pre-activation from the LiDAR block of the input alone, bias
+    /// included: `W₀[:, :R] · norm(lidar) + b₀` `[B, hidden_0]` for `lidar` `[B, R]`, `R = in −
+    /// 4`. Held over a period, it is what [`PolicyNet::forward_with_prefix`] completes (as
+    /// `dcbf_core::policy::Policy::set_prefix` does for inference).
+    pub fn prefix(&self, lidar: &Tensor) -> Result<Tensor> {
+        let n_prefix = self.input_dim() - REST_DIM;
+        let x = lidar.to_dtype(self.dtype)?;
+        let x = x
+            .broadcast_sub(&self.mean.narrow(1, 0, n_prefix)?)?
+            .broadcast_div(&self.std.narrow(1, 0, n_prefix)?)?;
+        let layer = &self.layers[0];
+        let w = layer.weight().narrow(1, 0, n_prefix)?;
+        let h = x.matmul(&w.t()?)?;
+        match layer.bias() {
+            Some(b) => h.broadcast_add(b),
+            None => Ok(h),
+        }
+    }
+
+    /// Completes [`PolicyNet::prefix`] with the last four inputs `rest` `[B, 4]` = `(δ, a, θ,
+    /// v)` (raw) and runs the remaining layers. Same outputs as [`PolicyNet::forward`].
+    pub fn forward_with_prefix(
+        &self,
+        prefix: &Tensor,
+        rest: &Tensor,
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let n_prefix = self.input_dim() - REST_DIM;
+        let x = rest.to_dtype(self.dtype)?;
+        let x = x
+            .broadcast_sub(&self.mean.narrow(1, n_prefix, REST_DIM)?)?
+            .broadcast_div(&self.std.narrow(1, n_prefix, REST_DIM)?)?;
+        let w = self.layers[0].weight().narrow(1, n_prefix, REST_DIM)?;
+        let mut h = (prefix + x.matmul(&w.t()?)?)?;
         let n = self.layers.len();
         let mut h_last = None;
-        for (l, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(&h)?;
+        for l in 0..n {
+            if l > 0 {
+                h = self.layers[l].forward(&h)?;
+            }
             if l + 1 < n {
                 h = match self.activation {
                     Activation::Relu => h.relu()?,
