@@ -256,13 +256,7 @@ impl Lidar {
         out: &mut [f64],
     ) -> Result<(), LidarError> {
         self.scan(pose, rects, out)?;
-        if self.config.noise > 0.0 {
-            let max_reduction = self.config.noise * self.config.range;
-            for d in out.iter_mut() {
-                let reduced = *d - rng.uniform(0.0, max_reduction);
-                *d = if reduced > 0.0 { reduced } else { 0.0 };
-            }
-        }
+        add_noise(out, self.config.noise, self.config.range, rng);
         Ok(())
     }
 
@@ -316,4 +310,17 @@ fn clip_slab(o: f64, u: f64, half: f64, lo: &mut f64, hi: &mut f64) -> bool {
 #[inline]
 fn sin_cos(x: f64) -> (f64, f64) {
     libm::sincos(x)
+}
+
+/// The noise model of [`Lidar::scan_noisy`] applied to an existing scan: `d_k ← max(0, d_k −
+/// U_k)` with `U_k = rng.uniform(0, noise·range)`, one draw per ray in order; with `noise == 0`
+/// nothing is drawn. (The trainer's augmentation of noise-free expert scans.)
+pub fn add_noise(distances: &mut [f64], noise: f64, range: f64, rng: &mut SimRng) {
+    if noise > 0.0 {
+        let max_reduction = noise * range;
+        for d in distances.iter_mut() {
+            let reduced = *d - rng.uniform(0.0, max_reduction);
+            *d = if reduced > 0.0 { reduced } else { 0.0 };
+        }
+    }
 }

@@ -101,6 +101,34 @@ fn finished(out: &Path, i: usize) -> Option<FileEntry> {
     (sha256_hex(&bytes) == entry.sha256).then_some(entry)
 }
 
+/// The set-up `trainer generate` runs the expert in, for episodes of `steps` periods.
+fn expert_config(steps: usize, horizon: usize) -> anyhow::Result<SimConfig> {
+    let nmpc = NmpcConfig {
+        horizon,
+        ..NmpcConfig::default()
+    };
+    nmpc.validate()?;
+    Ok(SimConfig {
+        case: CaseStudy {
+            periods: steps + 1,
+            ..CaseStudy::default()
+        },
+        lidar: LidarConfig::default(),
+        method: Method::Dopri5(Dopri5Options::default()),
+        controller: Controller::Nmpc(nmpc),
+    })
+}
+
+/// `count` expert episodes of `steps` periods from the default sampler's starts of `seed`, in
+/// memory (what `trainer generate` writes, for benchmarks and tests).
+pub fn expert_episodes(count: usize, steps: usize, seed: u64) -> anyhow::Result<Vec<EpisodeData>> {
+    let cfg = expert_config(steps, NmpcConfig::default().horizon)?;
+    sample(count, seed)?
+        .iter()
+        .map(|s| episode(&cfg, s, steps).map(|e| e.0))
+        .collect()
+}
+
 /// Runs `trainer generate`.
 pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.episodes == 0 || args.steps == 0 {
@@ -130,12 +158,8 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         }
         None => (sample(args.episodes, args.seed)?, Some(args.seed), None),
     };
-    let nmpc = NmpcConfig {
-        horizon: args.horizon,
-        ..NmpcConfig::default()
-    };
-    nmpc.validate()?;
-    let lidar = LidarConfig::default();
+    let cfg = expert_config(args.steps, args.horizon)?;
+    let lidar = cfg.lidar.clone();
     let config = DatasetConfig {
         format: FORMAT.into(),
         version: VERSION,
@@ -149,12 +173,6 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         horizon: args.horizon,
     };
     prepare(&args.out, &config, args.force)?;
-    let cfg = SimConfig {
-        case,
-        lidar,
-        method: Method::Dopri5(Dopri5Options::default()),
-        controller: Controller::Nmpc(nmpc),
-    };
     let bar = ProgressBar::new(args.episodes as u64).with_style(
         ProgressStyle::with_template(
             "generate [{bar:30}] {pos}/{len} episodes {elapsed} (eta {eta})",

@@ -6,15 +6,18 @@ pub mod episode_csv;
 pub mod files;
 mod generate;
 pub mod model;
+pub mod plots;
 mod scenarios;
 mod simulate;
 mod soak;
+pub mod train;
 
 pub use audit::{AuditArgs, SolverKind};
-pub use generate::GenerateArgs;
+pub use generate::{expert_episodes, GenerateArgs};
 pub use scenarios::ScenariosArgs;
 pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 pub use soak::SoakArgs;
+pub use train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
 
 use clap::{Parser, Subcommand};
 use std::io::Write;
@@ -46,6 +49,10 @@ pub enum Command {
     /// The safety guarantee at scale: 10,000 seeded dCBF episodes over references, LiDAR noise up
     /// to 60 %, one or two obstacles and both integrators, every 0.01 s sample audited.
     Soak(SoakArgs),
+    /// Train the neural ODE or the dCBF model by imitation of the expert dataset (candle;
+    /// gradients through the ODE solver's stages and the QP); keeps the best epoch by
+    /// validation loss, a resumable checkpoint, the history and a loss plot.
+    Train(TrainArgs),
 }
 
 /// Runs a parsed command line, writing its report to `out`.
@@ -56,5 +63,6 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Scenarios(args) => scenarios::run(args, out),
         Command::Generate(args) => generate::run(args, out),
         Command::Soak(args) => soak::run(args, out),
+        Command::Train(args) => train::run(args, out),
     }
 }

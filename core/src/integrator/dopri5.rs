@@ -146,7 +146,7 @@ impl Dopri5Control {
                 max_steps: self.options.max_steps,
             });
         }
-        if !(0.1 * h > t.abs() * f64::EPSILON) {
+        if h.is_nan() || 0.1 * h <= t.abs() * f64::EPSILON {
             return Err(IntegrateError::StepSizeUnderflow { t, h });
         }
         self.last = t + 1.01 * h >= self.t1;

@@ -3,6 +3,7 @@
 
 pub mod barrier_op;
 pub mod ode;
+pub mod optim;
 pub mod policy_net;
 pub mod synthesized;
 pub mod system_op;

@@ -8,7 +8,6 @@
 //! and the output is `y = output_scale ⊙ last layer`, with mean, std and scale taken from the
 //! [`ModelConfig`] as constants (not trainable).
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{DType, Device, Result, Tensor};
@@ -162,20 +161,63 @@ pub fn softplus(z: &Tensor) -> Result<Tensor> {
     z.relu()? + tail
 }
 
-/// Writes `dir/model.safetensors` (every variable of `varmap`, converted to F32) and
-/// `dir/model.json` (`config.to_json()`), creating `dir` if needed. The pair is what
-/// `dcbf_core::policy::Policy::from_bytes` reads.
-pub fn save_model(varmap: &VarMap, config: &ModelConfig, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let tensors: HashMap<String, Tensor> = {
-        let data = varmap.data().lock().expect("VarMap mutex poisoned");
-        data.iter()
-            .map(|(k, v)| Ok((k.clone(), v.as_tensor().to_dtype(DType::F32)?)))
-            .collect::<Result<_>>()?
+/// The variables of `varmap` as safetensors bytes, every tensor converted to `dtype` (F32 or
+/// F64), in name order.
+pub fn varmap_bytes(varmap: &VarMap, dtype: DType) -> Result<Vec<u8>> {
+    let data = varmap.data().lock().expect("VarMap mutex poisoned");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let owned = names
+        .into_iter()
+        .map(|k| tensor_entry(k, data[k].as_tensor(), dtype))
+        .collect::<Result<Vec<_>>>()?;
+    drop(data);
+    serialize(&owned)
+}
+
+/// One tensor's name, shape and little-endian bytes in `dtype` (F32 or F64).
+pub fn tensor_entry(name: &str, t: &Tensor, dtype: DType) -> Result<(String, Vec<usize>, Vec<u8>)> {
+    let flat = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+    let bytes: Vec<u8> = match dtype {
+        DType::F32 => flat
+            .iter()
+            .flat_map(|&v| (v as f32).to_le_bytes())
+            .collect(),
+        DType::F64 => flat.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        other => candle_core::bail!("cannot store tensors as {other:?}"),
     };
-    candle_core::safetensors::save(&tensors, dir.join("model.safetensors"))?;
-    std::fs::write(dir.join("model.json"), config.to_json())?;
-    Ok(())
+    Ok((name.to_owned(), t.dims().to_vec(), bytes))
+}
+
+/// Safetensors bytes of `(name, shape, bytes)` entries; the dtype is inferred from the byte
+/// count (4 or 8 per element).
+pub fn serialize(entries: &[(String, Vec<usize>, Vec<u8>)]) -> Result<Vec<u8>> {
+    use safetensors::tensor::{Dtype, TensorView};
+    let views = entries
+        .iter()
+        .map(|(name, shape, bytes)| {
+            let count: usize = shape.iter().product::<usize>().max(1);
+            let dt = if bytes.len() == 8 * count {
+                Dtype::F64
+            } else {
+                Dtype::F32
+            };
+            TensorView::new(dt, shape.clone(), bytes)
+                .map(|v| (name.as_str(), v))
+                .map_err(|e| candle_core::Error::Msg(format!("safetensors: {e}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    safetensors::serialize(views, None)
+        .map_err(|e| candle_core::Error::Msg(format!("safetensors: {e}")))
+}
+
+/// Writes `dir/model.safetensors` (every variable of `varmap`, converted to F32) and
+/// `dir/model.json` (`config.to_json()`), each through a temporary file renamed into place,
+/// creating `dir` if needed. The pair is what `dcbf_core::policy::Policy::from_bytes` reads.
+pub fn save_model(varmap: &VarMap, config: &ModelConfig, dir: &Path) -> anyhow::Result<()> {
+    let bytes = varmap_bytes(varmap, DType::F32)?;
+    crate::files::write_atomic(&dir.join("model.safetensors"), &bytes)?;
+    crate::files::write_atomic(&dir.join("model.json"), config.to_json().as_bytes())
 }
 
 /// Overwrites the variables of a [`PolicyNet`] of `config` held in `varmap` with seeded
@@ -228,6 +270,7 @@ pub fn seeded_policy(config: &ModelConfig, dtype: DType, seed: u64) -> Result<(V
 mod tests {
     use super::*;
     use dcbf_core::policy::{Kind, Policy, PolicyError};
+    use std::collections::HashMap;
 
     fn temp_dir(name: &str) -> std::path::PathBuf {
         let dir = std::env::temp_dir().join(format!("candle_ops_{name}_{}", std::process::id()));

@@ -7,10 +7,12 @@
 //! πθ(I, u, θ, v)` — the same right-hand side as `dcbf_core::closed_loop::Synthesized`. The
 //! LiDAR block of the first layer is computed once per period (the observation is held).
 //!
-//! Trainable, besides the weights: the class-K gains `p_i = p_i⁰ + softplus(r_i)` (kept at or
-//! above the case study's gains, so that a start that meets the guarantee's preconditions for
-//! the case-study gains meets them for the trained ones: `ψ1` and `ψ2` only grow with the gains
-//! while `ψ1 ≥ 0`) and, in ϑp parameter mode, `ϑp = min + softplus(r)`.
+//! Trainable, besides the weights: the class-K gains `p_i` themselves, projected back onto
+//! `p_i ≥ p_i⁰` (the case study's gains) after every update by [`TrainModel::project`], so that
+//! a start that meets the guarantee's preconditions for the case-study gains meets them for the
+//! trained ones (`ψ1` and `ψ2` only grow with the gains while `ψ1 ≥ 0`); and, in ϑp parameter
+//! mode, `ϑp = min + softplus(r)`. (A softplus offset for the gains would start them at the
+//! bound where its slope vanishes, and they would never move.)
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -88,11 +90,11 @@ pub struct TrainModel {
     pub config: ModelConfig,
     /// The policy's variables (exactly the tensors `dcbf-core` reads).
     pub net_vars: VarMap,
-    /// The other trainable scalars: `gains.raw` `[1, 2]` and, in parameter mode,
-    /// `theta_p.raw` `[1, 1]` (dCBF only).
+    /// The other trainable scalars: `gains` `[1, 2]` and, in parameter mode, `theta_p.raw`
+    /// `[1, 1]` (dCBF only).
     pub extra_vars: VarMap,
     net: PolicyNet,
-    gains_raw: Option<Var>,
+    gains_var: Option<Var>,
     theta_raw: Option<Var>,
     base_gains: [f64; 2],
     system: SystemOp<Bicycle>,
@@ -141,15 +143,15 @@ impl TrainModel {
         seed_varmap(&mut net_vars, &config, seed)?;
         let mut extra_vars = VarMap::new();
         let base_gains = case.p;
-        let (gains_raw, theta_raw) = if config.kind == Kind::Dcbf {
+        let (gains_var, theta_raw) = if config.kind == Kind::Dcbf {
             let vb = VarBuilder::from_varmap(&extra_vars, dtype, &device);
-            let _ = vb.get_with_hints((1, 2), "gains.raw", candle_nn::Init::Const(0.0))?;
+            let _ = vb.get_with_hints((1, 2), "gains", candle_nn::Init::Const(0.0))?;
             let start: Vec<f64> = config
                 .gains
                 .p
                 .iter()
                 .zip(base_gains)
-                .map(|(&p, b)| inv_softplus((p - b).max(1e-3)))
+                .map(|(&p, b)| p.max(b))
                 .collect();
             let theta = if theta_mode == ThetaMode::Param {
                 let _ = vb.get_with_hints((1, 1), "theta_p.raw", candle_nn::Init::Const(0.0))?;
@@ -161,8 +163,8 @@ impl TrainModel {
                 None
             };
             let t = Tensor::from_vec(start, (1, 2), &device)?.to_dtype(dtype)?;
-            extra_vars.set_one("gains.raw", &t)?;
-            (Some(var_of(&extra_vars, "gains.raw")?), theta)
+            extra_vars.set_one("gains", &t)?;
+            (Some(var_of(&extra_vars, "gains")?), theta)
         } else {
             (None, None)
         };
@@ -180,7 +182,7 @@ impl TrainModel {
             net_vars,
             extra_vars,
             net,
-            gains_raw,
+            gains_var,
             theta_raw,
             base_gains,
             system: SystemOp::new(case.bicycle())?,
@@ -192,24 +194,36 @@ impl TrainModel {
         })
     }
 
-    /// Every trainable variable: the network's, then the gains and ϑp.
-    pub fn all_vars(&self) -> Vec<Var> {
-        let mut v = self.net_vars.all_vars();
-        v.extend(self.gains_raw.iter().cloned());
-        v.extend(self.theta_raw.iter().cloned());
+    /// Every trainable variable with a stable name, in name order: the network's under their
+    /// tensor names, then the gains and ϑp under `extra.*`.
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let mut v: Vec<(String, Var)> = Vec::new();
+        for (prefix, map) in [("", &self.net_vars), ("extra.", &self.extra_vars)] {
+            let data = map.data().lock().expect("VarMap mutex poisoned");
+            let mut names: Vec<&String> = data.keys().collect();
+            names.sort();
+            v.extend(
+                names
+                    .into_iter()
+                    .map(|n| (format!("{prefix}{n}"), data[n].clone())),
+            );
+        }
         v
     }
 
-    /// The gains `p = p⁰ + softplus(r)` `[1, 2]` (dCBF only).
+    /// The gains `p` `[1, 2]` (dCBF only).
     fn gains(&self) -> Result<Option<Tensor>> {
-        match &self.gains_raw {
-            Some(r) => {
-                let base = Tensor::from_vec(self.base_gains.to_vec(), (1, 2), &Device::Cpu)?
-                    .to_dtype(self.dtype)?;
-                Ok(Some((super::policy_net::softplus(r.as_tensor())? + base)?))
-            }
-            None => Ok(None),
+        Ok(self.gains_var.as_ref().map(|g| g.as_tensor().clone()))
+    }
+
+    /// Projects the gains back onto `p ≥ p⁰` (call after each optimiser step).
+    pub fn project(&self) -> Result<()> {
+        if let Some(g) = &self.gains_var {
+            let base = Tensor::from_vec(self.base_gains.to_vec(), (1, 2), &Device::Cpu)?
+                .to_dtype(self.dtype)?;
+            g.set(&g.as_tensor().maximum(&base)?)?;
         }
+        Ok(())
     }
 
     /// ϑp in parameter mode `[1, 1]`.
@@ -248,6 +262,11 @@ impl TrainModel {
             c.theta_p = ThetaP::Fixed { value: t as f32 };
         }
         Ok(c)
+    }
+
+    /// The counters of the BarrierNet layer's forward passes.
+    pub fn barrier_counters(&self) -> std::sync::Arc<super::barrier_op::BarrierCounters> {
+        self.barrier.counters.clone()
     }
 
     /// The policy network.
@@ -508,7 +527,7 @@ mod tests {
             ] {
                 let m = model(Kind::Dcbf, mode, solver, [3.0, 40.0]);
                 let b = batch(4, 3, true, 5);
-                let picks = ["l0.weight", "l2.weight", "l4.bias", theta, "gains.raw"];
+                let picks = ["l0.weight", "l2.weight", "l4.bias", theta, "gains"];
                 let (active, solved) = check(&m, &b, &picks);
                 eprintln!("{solver:?} {mode:?}: dCBF row active in {active} of {solved} solves");
                 assert!(

@@ -1,0 +1,151 @@
+//! RMSprop (Tieleman & Hinton 2012), with PyTorch's `torch.optim.RMSprop` update and defaults:
+//! `v ← α v + (1 − α) g²`, `θ ← θ − lr · g / (√v + ε)`, `α = 0.99`, `ε = 1e-8`, `v₀ = 0`.
+//! (candle-nn ships SGD and AdamW only.)
+
+use candle_core::backprop::GradStore;
+use candle_core::{Result, Tensor, Var};
+
+/// The optimiser state over a fixed list of variables.
+#[derive(Debug)]
+pub struct RmsProp {
+    vars: Vec<Var>,
+    square_avg: Vec<Tensor>,
+    /// Learning rate.
+    pub lr: f64,
+    /// Smoothing constant α.
+    pub alpha: f64,
+    /// ε added to the denominator.
+    pub eps: f64,
+}
+
+impl RmsProp {
+    /// RMSprop over `vars` with learning rate `lr` and PyTorch's defaults otherwise.
+    pub fn new(vars: Vec<Var>, lr: f64) -> Result<Self> {
+        let square_avg = vars
+            .iter()
+            .map(|v| v.as_tensor().zeros_like())
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            vars,
+            square_avg,
+            lr,
+            alpha: 0.99,
+            eps: 1e-8,
+        })
+    }
+
+    /// The running averages of `g²`, one per variable, in order (for checkpoints).
+    pub fn state(&self) -> &[Tensor] {
+        &self.square_avg
+    }
+
+    /// Replaces the running averages (from a checkpoint); shapes must match.
+    pub fn set_state(&mut self, state: Vec<Tensor>) -> Result<()> {
+        if state.len() != self.vars.len() {
+            candle_core::bail!(
+                "optimiser state has {} tensors for {} variables",
+                state.len(),
+                self.vars.len()
+            );
+        }
+        for (i, (s, v)) in state.iter().zip(&self.vars).enumerate() {
+            if s.dims() != v.dims() {
+                candle_core::bail!(
+                    "optimiser state {i} has shape {:?}, its variable {:?}",
+                    s.dims(),
+                    v.dims()
+                );
+            }
+        }
+        self.square_avg = state
+            .into_iter()
+            .zip(&self.vars)
+            .map(|(s, v)| s.to_dtype(v.dtype()))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(())
+    }
+
+    /// The gradient of each variable, summed over `stores` (the parts of a batch computed
+    /// apart); `None` for a variable no store has.
+    pub fn gradients(&self, stores: &[GradStore]) -> Result<Vec<Option<Tensor>>> {
+        self.vars
+            .iter()
+            .map(|v| {
+                let mut acc: Option<Tensor> = None;
+                for g in stores.iter().filter_map(|s| s.get(v)) {
+                    acc = Some(match acc {
+                        None => g.clone(),
+                        Some(a) => (a + g)?,
+                    });
+                }
+                Ok(acc)
+            })
+            .collect()
+    }
+
+    /// `‖g‖₂` over the gradients (non-finite if any entry is).
+    pub fn grad_norm(grads: &[Option<Tensor>]) -> Result<f64> {
+        let mut sum = 0.0;
+        for g in grads.iter().flatten() {
+            sum += g
+                .sqr()?
+                .sum_all()?
+                .to_dtype(candle_core::DType::F64)?
+                .to_scalar::<f64>()?;
+        }
+        Ok(sum.sqrt())
+    }
+
+    /// One update from `grads` (one entry per variable, as [`RmsProp::gradients`] gives);
+    /// variables without a gradient are left alone.
+    pub fn step(&mut self, grads: &[Option<Tensor>]) -> Result<()> {
+        if grads.len() != self.vars.len() {
+            candle_core::bail!(
+                "{} gradients for {} variables",
+                grads.len(),
+                self.vars.len()
+            );
+        }
+        for ((v, sq), g) in self.vars.iter().zip(self.square_avg.iter_mut()).zip(grads) {
+            if let Some(g) = g {
+                let new_sq = ((&*sq * self.alpha)? + (g.sqr()? * (1.0 - self.alpha))?)?;
+                let denom = (new_sq.sqrt()? + self.eps)?;
+                let update = (g.div(&denom)? * self.lr)?;
+                v.set(&v.as_tensor().sub(&update)?)?;
+                *sq = new_sq;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn matches_the_hand_computed_update() {
+        let v = Var::from_vec(vec![1.0f64, -2.0], 2, &Device::Cpu).unwrap();
+        let mut opt = RmsProp::new(vec![v.clone()], 0.01).unwrap();
+        // loss = Σ θ² → g = 2θ
+        for _ in 0..2 {
+            let loss = v.as_tensor().sqr().unwrap().sum_all().unwrap();
+            let g = opt.gradients(&[loss.backward().unwrap()]).unwrap();
+            opt.step(&g).unwrap();
+        }
+        // by hand: step 1: g=(2,-4), v=(0.04,0.16), θ=(1-0.01*2/0.2, -2+0.01*4/0.4) = (0.9, -1.9)
+        // step 2: g=(1.8,-3.8), v=0.99v+0.01g²
+        let mut th = [1.0f64, -2.0];
+        let mut sq = [0.0f64; 2];
+        for _ in 0..2 {
+            for i in 0..2 {
+                let g = 2.0 * th[i];
+                sq[i] = 0.99 * sq[i] + 0.01 * g * g;
+                th[i] -= 0.01 * g / (sq[i].sqrt() + 1e-8);
+            }
+        }
+        let got = v.as_tensor().to_vec1::<f64>().unwrap();
+        assert!((got[0] - th[0]).abs() < 1e-12 && (got[1] - th[1]).abs() < 1e-12);
+    }
+}
