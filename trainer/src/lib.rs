@@ -3,10 +3,12 @@
 mod audit;
 pub mod dataset;
 pub mod episode_csv;
+pub mod eval;
 pub mod files;
 mod generate;
 pub mod model;
 pub mod plots;
+mod reproduce;
 mod scenarios;
 mod simulate;
 mod soak;
@@ -14,6 +16,7 @@ pub mod train;
 
 pub use audit::{AuditArgs, SolverKind};
 pub use generate::{expert_episodes, GenerateArgs};
+pub use reproduce::ReproduceArgs;
 pub use scenarios::ScenariosArgs;
 pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 pub use soak::SoakArgs;
@@ -53,6 +56,13 @@ pub enum Command {
     /// gradients through the ODE solver's stages and the QP); keeps the best epoch by
     /// validation loss, a resumable checkpoint, the history and a loss plot.
     Train(TrainArgs),
+    /// Run NMPC, the neural ODE and the dCBF model in closed loop on the same scenarios with the
+    /// adaptive and the fixed-step solver; write the paper's Table I (table.md), metrics.json,
+    /// the episode CSVs and plots.
+    Eval(eval::EvalArgs),
+    /// The whole pipeline in one command: generate → train both models → eval → (optionally)
+    /// export the models for the page; `--quick` for a few-minute version.
+    Reproduce(ReproduceArgs),
 }
 
 /// Runs a parsed command line, writing its report to `out`.
@@ -64,5 +74,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Generate(args) => generate::run(args, out),
         Command::Soak(args) => soak::run(args, out),
         Command::Train(args) => train::run(args, out),
+        Command::Eval(args) => eval::run(args, out),
+        Command::Reproduce(args) => reproduce::run(args, out),
     }
 }

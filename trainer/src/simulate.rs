@@ -33,7 +33,7 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Self::Node => "node",
             Self::Dcbf => "dcbf",
@@ -113,12 +113,15 @@ pub struct SimulateArgs {
 }
 
 /// One episode's entry in `metrics.json`.
-#[derive(Debug, Serialize)]
-struct EpisodeEntry {
-    index: usize,
-    seed: u64,
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct EpisodeEntry {
+    /// The scenario's index.
+    pub index: usize,
+    /// The scenario's seed.
+    pub seed: u64,
+    /// What the episode did.
     #[serde(flatten)]
-    metrics: EpisodeMetrics,
+    pub metrics: EpisodeMetrics,
 }
 
 #[derive(Debug, Serialize)]
@@ -132,7 +135,7 @@ struct MetricsFile<'a> {
 }
 
 /// The reference of one episode (a model is parsed once and re-read from its bytes per episode).
-enum Source {
+pub(crate) enum Source {
     Model { json: Vec<u8>, weights: Vec<u8> },
     Adversarial,
     Random,
@@ -140,7 +143,7 @@ enum Source {
 }
 
 impl Source {
-    fn load(arg: &ReferenceArg) -> anyhow::Result<Self> {
+    pub(crate) fn load(arg: &ReferenceArg) -> anyhow::Result<Self> {
         Ok(match arg {
             ReferenceArg::Model(dir) => {
                 let json = read(&dir.join("model.json"))?;
@@ -172,7 +175,7 @@ impl Source {
 /// The plain neural ODE has no bound on the steering angle, so its integration can diverge
 /// (`tan δ` → ∞): that ends the episode early and is reported, not an error. Anything else that
 /// fails is an error.
-fn run_one(
+pub(crate) fn run_one(
     cfg: &SimConfig,
     scenario: &Scenario,
     source: &Source,

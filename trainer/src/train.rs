@@ -9,7 +9,7 @@
 //! LiDAR noise is augmentation: each sequence gets a level uniform in `[0, --noise]`.
 //!
 //! Output folder: `model.safetensors` + `model.json` (the best epoch by validation loss),
-//! `history.json` and `loss.svg` (updated every epoch), and `checkpoint/` (the last finished
+//! `history.json` and `loss.svg`/`loss.png` (updated every epoch), and `checkpoint/` (the last finished
 //! epoch, exactly: weights in f64, optimiser state, the epoch counter) for `--resume`.
 
 use crate::dataset::{self, Dataset};
@@ -18,7 +18,7 @@ use crate::model::ode::Solver;
 use crate::model::optim::RmsProp;
 use crate::model::policy_net::{serialize, tensor_entry, varmap_bytes};
 use crate::model::synthesized::{PeriodInput, SeqBatch, ThetaMode, TrainModel};
-use crate::plots::{line_plot, Curve};
+use crate::plots::{save, Curve, LinePlot};
 use anyhow::{bail, Context};
 use candle_core::{DType, Device, Tensor};
 use clap::{Args, ValueEnum};
@@ -668,17 +668,19 @@ fn plot_history(out: &Path, history: &[EpochRecord], label: &str) -> anyhow::Res
         label: name.to_owned(),
         points: history.iter().map(|h| (h.epoch as f64, f(h))).collect(),
     };
-    line_plot(
-        &out.join("loss.svg"),
-        &format!("{label}: imitation loss"),
-        "epoch",
-        "loss (normalised MSE of the controls)",
-        &[
+    let plot = LinePlot {
+        title: format!("{label}: imitation loss"),
+        x_label: "epoch".into(),
+        y_label: "loss (normalised MSE of the controls)".into(),
+        curves: vec![
             curve("train", |h| h.train_loss),
             curve("validation", |h| h.val_loss),
         ],
-        true,
-    )
+        log_y: true,
+        hlines: vec![],
+        y_range: None,
+    };
+    save(&plot, &out.join("loss"))
 }
 
 /// Runs `trainer train`.

@@ -1,0 +1,195 @@
+//! `trainer reproduce --quick` and `trainer eval` end to end: the whole pipeline, the table
+//! recomputed from the CSVs it wrote, the plots, and bad input.
+
+use clap::Parser;
+use dcbf_trainer::episode_csv::parse_csv;
+use dcbf_trainer::eval::table_from_dir;
+use dcbf_trainer::{run, Cli};
+use std::fs;
+use std::path::PathBuf;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dcbf-e2e-eval-{name}-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    dir
+}
+
+fn trainer(args: &[&str]) -> anyhow::Result<String> {
+    let cli = Cli::try_parse_from(["trainer"].iter().chain(args)).expect("valid flags");
+    let mut out = Vec::new();
+    run(&cli, &mut out)?;
+    Ok(String::from_utf8(out).unwrap())
+}
+
+/// The minimum of the `b` column over every CSV of a run.
+fn csv_min_b(dir: &std::path::Path, run: &str, count: usize) -> f64 {
+    (0..count)
+        .map(|i| {
+            let p = dir.join("episodes").join(run).join(format!("{i:04}.csv"));
+            let rows = parse_csv(&fs::read_to_string(&p).unwrap(), "csv").unwrap();
+            assert!(rows.len() > 1);
+            rows.iter()
+                .map(|r| r.values[9])
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn reproduce_quick_runs_the_pipeline_and_its_table_is_the_csvs() {
+    let out = temp_dir("quick");
+    let www = temp_dir("quick-www");
+    let report = trainer(&[
+        "reproduce",
+        "--quick",
+        "--out",
+        out.to_str().unwrap(),
+        "--export",
+        www.to_str().unwrap(),
+    ])
+    .unwrap();
+    assert!(report.contains("reproduce:"), "{report}");
+    let eval = out.join("eval");
+    for f in [
+        "summary.md",
+        "data/manifest.json",
+        "models/node/model.json",
+        "models/dcbf/model.safetensors",
+        "models/dcbf/loss.png",
+        "eval/table.md",
+        "eval/metrics.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    for plot in ["profiles", "trajectories", "snapshots", "min_b_histogram"] {
+        for ext in ["svg", "png"] {
+            let p = eval.join(format!("{plot}.{ext}"));
+            assert!(
+                fs::metadata(&p).map(|m| m.len() > 2_000).unwrap_or(false),
+                "{}",
+                p.display()
+            );
+        }
+    }
+    for kind in ["dcbf", "node"] {
+        assert_eq!(
+            fs::read(www.join(kind).join("model.safetensors")).unwrap(),
+            fs::read(out.join("models").join(kind).join("model.safetensors")).unwrap()
+        );
+    }
+
+    // The table is what the CSVs say.
+    let table = fs::read_to_string(eval.join("table.md")).unwrap();
+    assert_eq!(table, table_from_dir(&eval).unwrap());
+    let summary = fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(summary.contains(&table));
+    let row = |label: &str| {
+        table
+            .lines()
+            .find(|l| l.starts_with(&format!("| {label}")))
+            .unwrap()
+            .to_string()
+    };
+    let dcbf_min = csv_min_b(&eval, "dcbf", 10);
+    let cells: Vec<String> = row("dCBF")
+        .split('|')
+        .map(|c| c.trim().to_string())
+        .collect();
+    assert_eq!(cells[3], format!("{dcbf_min:.3}"), "Safety of the dCBF row");
+    let nmpc_min = csv_min_b(&eval, "nmpc", 10);
+    assert_eq!(
+        row("NMPC").split('|').nth(3).unwrap().trim(),
+        format!("{nmpc_min:.3}")
+    );
+
+    // The guarantee holds for the dCBF model however little it was trained, with both solvers.
+    assert!(dcbf_min >= -1e-3, "dCBF min b {dcbf_min}");
+    assert!(csv_min_b(&eval, "dcbf-fixed", 10) >= -1e-3);
+    assert!(nmpc_min >= 0.0);
+    assert!(
+        cells[6].starts_with("0 / 0"),
+        "no dCBF collision: {}",
+        cells[6]
+    );
+
+    // Changing a CSV changes the recomputed table: the table is not a copy of metrics.json.
+    let p = eval.join("episodes/dcbf/0003.csv");
+    let text = fs::read_to_string(&p).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let mut f: Vec<String> = lines[5].split(',').map(str::to_string).collect();
+    f[9] = "-7.5".into();
+    lines[5] = f.join(",");
+    fs::write(&p, lines.join("\n") + "\n").unwrap();
+    assert!(table_from_dir(&eval).unwrap().contains("| -7.500 |"));
+}
+
+#[test]
+fn eval_and_reproduce_refuse_bad_input() {
+    let out = temp_dir("bad");
+    let o = out.to_str().unwrap();
+    let missing = temp_dir("no-models");
+    let e = format!(
+        "{:#}",
+        trainer(&[
+            "eval",
+            "--models",
+            missing.to_str().unwrap(),
+            "--count",
+            "2",
+            "--out",
+            o
+        ])
+        .unwrap_err()
+    );
+    assert!(e.contains("model.json"), "{e}");
+    assert!(!out.exists(), "nothing is written when a model is missing");
+    let e = trainer(&[
+        "eval",
+        "--models",
+        "www/models",
+        "--count",
+        "2",
+        "--noise",
+        "2",
+        "--out",
+        o,
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--noise"), "{e}");
+    let e = trainer(&[
+        "eval",
+        "--models",
+        "../www/models",
+        "--count",
+        "2",
+        "--plot-scenario",
+        "5",
+        "--out",
+        o,
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--plot-scenario"), "{e}");
+
+    // --export never replaces a model it did not write, unless told.
+    let www = temp_dir("busy-www");
+    fs::create_dir_all(www.join("dcbf")).unwrap();
+    fs::write(www.join("dcbf/model.json"), "{}").unwrap();
+    let rout = temp_dir("busy-out");
+    let e = trainer(&[
+        "reproduce",
+        "--quick",
+        "--out",
+        rout.to_str().unwrap(),
+        "--export",
+        www.to_str().unwrap(),
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--force"), "{e}");
+    assert_eq!(
+        fs::read_to_string(www.join("dcbf/model.json")).unwrap(),
+        "{}"
+    );
+}

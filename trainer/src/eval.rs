@@ -1,0 +1,651 @@
+//! `trainer eval`: NMPC, the neural ODE and the dCBF model in closed loop on the same
+//! scenarios, with the adaptive and the fixed-step solver; the paper's Table I (and more) as
+//! `table.md`, `metrics.json`, the episode CSVs and plots.
+//!
+//! Honest numbers: `table.md` is computed from the CSVs this command wrote (min `b`, collisions
+//! of the true rectangles, overtakes, deviation from the NMPC trajectory) plus, for what a CSV
+//! does not hold (time per step, QP relaxations), `metrics.json`; [`table_from_dir`] recomputes
+//! it from the folder alone, and a test checks the two agree.
+
+use crate::episode_csv::{parse_csv, Row};
+use crate::files::{prepare_output_dir, read, write_atomic};
+use crate::plots::{save, Curve, Histogram, LinePlot, RoadGrid, RoadView, Shape, Stacked};
+use crate::scenarios::sample;
+use crate::simulate::{episode_path, run_one, ControllerKind, EpisodeEntry, ReferenceArg, Source};
+use crate::SolverKind;
+use anyhow::{bail, Context};
+use clap::Args;
+use dcbf_core::geometry::Rect;
+use dcbf_core::lidar::LidarConfig;
+use dcbf_core::metrics::{EgoShape, EpisodeMetrics, Sample, SetMetrics};
+use dcbf_core::nmpc::NmpcConfig;
+use dcbf_core::prelude::CaseStudy;
+use dcbf_core::scenario::{parse_scenarios, Scenario};
+use dcbf_core::simulator::{Controller, SimConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `trainer eval`.
+#[derive(Clone, Debug, Args)]
+pub struct EvalArgs {
+    /// Folder holding the trained models `dcbf/` and `node/` (each model.json +
+    /// model.safetensors).
+    #[arg(long)]
+    pub models: PathBuf,
+    /// Scenario file (instead of --count/--seed).
+    #[arg(long)]
+    pub scenarios: Option<PathBuf>,
+    /// Number of scenarios from the default sampler.
+    #[arg(long, default_value_t = 100)]
+    pub count: usize,
+    /// Seed of the sampler (the default dataset's starts are seed 0's: test on others).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// LiDAR noise level q in [0, 1] (the paper's 40 %).
+    #[arg(long, default_value_t = 0.4)]
+    pub noise: f64,
+    /// The controllers, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "nmpc,node,dcbf"
+    )]
+    pub controllers: Vec<ControllerKind>,
+    /// The fixed-step solver the learned controllers also run with.
+    #[arg(long, value_enum, default_value = "rk4")]
+    pub fixed: SolverKind,
+    /// Its steps per 0.1 s period.
+    #[arg(long, default_value_t = 1)]
+    pub fixed_substeps: usize,
+    /// The scenario shown in the profile and road plots (0-based index).
+    #[arg(long, default_value_t = 0)]
+    pub plot_scenario: usize,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write into an output folder that already holds data.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// One run: a controller with a solver.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Folder name under `episodes/`: `nmpc`, `node`, `dcbf`, `node-fixed`, `dcbf-fixed`.
+    pub name: String,
+    /// The controller.
+    pub controller: String,
+    /// The integrator.
+    pub solver: String,
+    /// The set's metrics as measured live.
+    pub summary: SetMetrics,
+    /// Every episode's.
+    pub episodes: Vec<EpisodeEntry>,
+}
+
+/// `metrics.json`.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct EvalFile {
+    /// Where the scenarios came from.
+    pub scenarios: String,
+    /// How many.
+    pub count: usize,
+    /// LiDAR noise level.
+    pub noise: f64,
+    /// The runs, in table order.
+    pub runs: Vec<RunRecord>,
+}
+
+/// One row of the table, computed from a run's CSVs (and its timing from `metrics.json`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TableRow {
+    /// Run name.
+    pub name: String,
+    /// Conser.: mean of per-episode min `b`.
+    pub conser_mean: f64,
+    /// Its standard deviation.
+    pub conser_std: f64,
+    /// Safety: min over episodes.
+    pub safety: f64,
+    /// Episodes with a collision of the true rectangles.
+    pub collisions: usize,
+    /// Episodes with a relaxed QP.
+    pub relaxed: usize,
+    /// Overtakes completed.
+    pub overtakes: usize,
+    /// Mean distance to the NMPC's position at the same time, m.
+    pub deviation: Option<f64>,
+    /// Median time per control step, s.
+    pub step_median: Option<f64>,
+    /// 99th percentile, s.
+    pub step_p99: Option<f64>,
+    /// Episodes.
+    pub episodes: usize,
+}
+
+fn samples_of(rows: &[Row]) -> Vec<Sample> {
+    rows.iter()
+        .map(|r| {
+            let v = r.values;
+            Sample {
+                t: v[0],
+                x: [v[1], v[2], v[3], v[4]],
+                u: [v[5], v[6]],
+                obstacle: [v[7], v[8]],
+                b: v[9],
+                relaxed: false,
+                slack: 0.0,
+                active: 0,
+            }
+        })
+        .collect()
+}
+
+/// The metrics of one episode CSV (the obstacle's rectangle from its `obs_x, obs_y`).
+pub fn csv_metrics(rows: &[Row], case: &CaseStudy) -> EpisodeMetrics {
+    let samples = samples_of(rows);
+    let by_t: Vec<(f64, [f64; 2])> = samples.iter().map(|s| (s.t, s.obstacle)).collect();
+    let rect_at = |t: f64| -> Vec<Rect> {
+        let i = by_t
+            .partition_point(|(st, _)| *st < t - 1e-9)
+            .min(by_t.len() - 1);
+        let [cx, cy] = by_t[i].1;
+        vec![Rect {
+            cx,
+            cy,
+            heading: 0.0,
+            length: case.obstacle_length,
+            width: case.obstacle_width,
+        }]
+    };
+    let bounds = case.bounds();
+    EpisodeMetrics::from_samples(
+        &samples,
+        EgoShape {
+            length: case.ego_length,
+            width: case.ego_width,
+        },
+        rect_at,
+        case.obstacle_length,
+        |u: &[f64; 2]| bounds.violation(u),
+        0,
+        &[],
+    )
+}
+
+fn read_run_csvs(dir: &Path, name: &str, count: usize) -> anyhow::Result<Vec<Vec<Row>>> {
+    (0..count)
+        .map(|i| {
+            let p = episode_path(dir, name, i);
+            let text = String::from_utf8(read(&p)?)
+                .with_context(|| format!("{}: not UTF-8", p.display()))?;
+            parse_csv(&text, &p.display().to_string())
+        })
+        .collect()
+}
+
+/// Mean over rows present in both of the distance between the two positions, m.
+fn mean_distance(a: &[Row], b: &[Row]) -> f64 {
+    let n = a.len().min(b.len());
+    if n == 0 {
+        return f64::NAN;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p.values[1] - q.values[1]).hypot(p.values[2] - q.values[2]))
+        .sum::<f64>()
+        / n as f64
+}
+
+/// The table rows of an evaluation folder, from its CSVs and `metrics.json` alone.
+pub fn table_rows(dir: &Path) -> anyhow::Result<(EvalFile, Vec<TableRow>)> {
+    let p = dir.join("metrics.json");
+    let file: EvalFile = serde_json::from_slice(&read(&p)?)
+        .with_context(|| format!("{}: not an eval metrics file", p.display()))?;
+    let case = CaseStudy::default();
+    let nmpc = match file.runs.iter().find(|r| r.name == "nmpc") {
+        Some(_) => Some(read_run_csvs(dir, "nmpc", file.count)?),
+        None => None,
+    };
+    let mut rows = Vec::new();
+    for run in &file.runs {
+        let csvs = read_run_csvs(dir, &run.name, file.count)?;
+        let per: Vec<EpisodeMetrics> = csvs.iter().map(|r| csv_metrics(r, &case)).collect();
+        let set = SetMetrics::from_episodes(&per, &[]);
+        let deviation = nmpc.as_ref().filter(|_| run.name != "nmpc").map(|n| {
+            csvs.iter()
+                .zip(n)
+                .map(|(a, b)| mean_distance(a, b))
+                .sum::<f64>()
+                / file.count.max(1) as f64
+        });
+        rows.push(TableRow {
+            name: run.name.clone(),
+            conser_mean: set.conser_mean,
+            conser_std: set.conser_std,
+            safety: set.safety,
+            collisions: set.collisions,
+            relaxed: run.summary.relaxed_episodes,
+            overtakes: set.overtakes,
+            deviation,
+            step_median: run.summary.step_time_median,
+            step_p99: run.summary.step_time_p99,
+            episodes: file.count,
+        });
+    }
+    Ok((file, rows))
+}
+
+fn us(v: Option<f64>) -> String {
+    match v {
+        Some(s) if s >= 1e-3 => format!("{:.2} ms", s * 1e3),
+        Some(s) => format!("{:.1} µs", s * 1e6),
+        None => "—".into(),
+    }
+}
+
+fn method_label(name: &str) -> &'static str {
+    match name {
+        "nmpc" => "NMPC (dcbf SQP + clarabel)",
+        "node" | "node-fixed" => "Neural ODE (no CBF)",
+        "dcbf" | "dcbf-fixed" => "dCBF neural ODE (dcbf)",
+        _ => "?",
+    }
+}
+
+/// `table.md` of an evaluation folder, recomputed from its CSVs and `metrics.json`.
+pub fn table_from_dir(dir: &Path) -> anyhow::Result<String> {
+    let (file, rows) = table_rows(dir)?;
+    let find = |n: &str| rows.iter().find(|r| r.name == n);
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "Closed loop on {} scenarios ({}), LiDAR noise {:.0} %. Conser. = mean ± std of the per-episode minimum of b over every 0.01 s sample (m², ≥ 0 and ↓); Safety = the minimum over episodes (m², ≥ 0). Adaptive = dopri5 (rtol 1e-4, atol 1e-6); fixed = {}. Times are native, per 0.1 s control step (median; p99 in its column).\n",
+        file.count,
+        file.scenarios,
+        file.noise * 100.0,
+        file.runs
+            .iter()
+            .find(|r| r.name.ends_with("-fixed"))
+            .map_or("—".to_string(), |r| r.solver.clone()),
+    );
+    t.push_str("| method | Conser. (m²) | Safety (m²) | time per step adaptive / fixed | Safety, fixed step (m²) | collisions (adaptive / fixed) | QP relaxations (episodes) | overtakes | mean deviation from NMPC (m) | p99 step adaptive / fixed |\n");
+    t.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
+    for base in ["nmpc", "node", "dcbf"] {
+        let Some(a) = find(base) else { continue };
+        let f = find(&format!("{base}-fixed"));
+        let _ = writeln!(
+            t,
+            "| {} | {:.2} ± {:.2} | {:.3} | {} / {} | {} | {} / {} | {} | {}/{} | {} | {} / {} |",
+            method_label(base),
+            a.conser_mean,
+            a.conser_std,
+            a.safety,
+            us(a.step_median),
+            f.map_or("—".into(), |f| us(f.step_median)),
+            f.map_or("—".into(), |f| format!("{:.3}", f.safety)),
+            a.collisions,
+            f.map_or("—".into(), |f| f.collisions.to_string()),
+            if base == "dcbf" {
+                format!("{} / {}", a.relaxed, f.map_or(0, |f| f.relaxed))
+            } else {
+                "—".into()
+            },
+            a.overtakes,
+            a.episodes,
+            a.deviation.map_or("—".into(), |d| format!("{d:.2}")),
+            us(a.step_p99),
+            f.map_or("—".into(), |f| us(f.step_p99)),
+        );
+    }
+    t.push_str("| *paper: NMPC (fmincon)* | *4.8* | *4.8* | *1.235 s* | | | | | | |\n");
+    t.push_str(
+        "| *paper: Neural ODE* | *−42.4 ± 4.0* | *−51.6* | *0.007 / 0.001 s* | | | | | | |\n",
+    );
+    t.push_str(
+        "| *paper: dCBF neural ODE* | *1.3 ± 0.2* | *0.7* | *0.038 / 0.006 s* | | | | | | |\n",
+    );
+    Ok(t)
+}
+
+fn scenarios_of(args: &EvalArgs, case: &CaseStudy) -> anyhow::Result<(Vec<Scenario>, String)> {
+    let scenarios = match &args.scenarios {
+        Some(p) => {
+            let s = parse_scenarios(&read(p)?, case).with_context(|| p.display().to_string())?;
+            (s, p.display().to_string())
+        }
+        None => {
+            if args.count == 0 {
+                bail!("--count must be at least 1");
+            }
+            (
+                sample(args.count, args.seed)?,
+                format!("default sampler, seed {}", args.seed),
+            )
+        }
+    };
+    if let Some(i) = scenarios
+        .0
+        .iter()
+        .position(|s| !s.extra_obstacles.is_empty())
+    {
+        bail!(
+            "scenario {i} has more than one obstacle; eval's table is computed from the episode CSVs, which hold the first obstacle only"
+        );
+    }
+    Ok(scenarios)
+}
+
+/// The fig. 3 / fig. 4 plots of one scenario and the histogram of the minima.
+fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Result<()> {
+    let case = CaseStudy::default();
+    let adaptive: Vec<&RunRecord> = runs
+        .iter()
+        .filter(|r| !r.name.ends_with("-fixed"))
+        .collect();
+    let csvs: Vec<(String, Vec<Row>)> = adaptive
+        .iter()
+        .map(|r| {
+            let p = episode_path(dir, &r.name, k);
+            let text = String::from_utf8(read(&p)?)?;
+            Ok((r.name.clone(), parse_csv(&text, &p.display().to_string())?))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let label = |n: &str| match n {
+        "nmpc" => "NMPC",
+        "node" => "neural ODE",
+        _ => "dCBF",
+    };
+    let series = |col: usize| -> Vec<Curve> {
+        csvs.iter()
+            .map(|(n, rows)| Curve {
+                label: label(n).into(),
+                points: rows.iter().map(|r| (r.values[0], r.values[col])).collect(),
+            })
+            .collect()
+    };
+    let panel = |title: &str, y: &str, col: usize, hlines: Vec<(f64, String)>| LinePlot {
+        title: title.into(),
+        x_label: "t (s)".into(),
+        y_label: y.into(),
+        curves: series(col),
+        log_y: false,
+        hlines,
+        y_range: None,
+    };
+    // b(t) is in the thousands far from the obstacle: show the part near the boundary.
+    let b_min = csvs
+        .iter()
+        .flat_map(|(_, rows)| rows.iter().map(|r| r.values[9]))
+        .fold(f64::INFINITY, f64::min);
+    let mut b_panel = panel(
+        "safety b(t), near the boundary",
+        "b (m²)",
+        9,
+        vec![(0.0, "b = 0".into())],
+    );
+    b_panel.y_range = Some((b_min.min(0.0) - 5.0, 100.0));
+    save(
+        &Stacked {
+            panels: vec![
+                panel(
+                    &format!("scenario {k}: steering angle"),
+                    "δ (rad)",
+                    5,
+                    vec![
+                        (case.delta_max, "bounds".into()),
+                        (-case.delta_max, String::new()),
+                    ],
+                ),
+                panel(
+                    "acceleration",
+                    "a (m/s²)",
+                    6,
+                    vec![
+                        (case.accel_max, "bounds".into()),
+                        (-case.accel_max, String::new()),
+                    ],
+                ),
+                b_panel,
+            ],
+        },
+        &dir.join("profiles"),
+    )?;
+    // Road view: the paths, the obstacle's, and the disk where the dCBF came closest.
+    let obstacle_path = csvs.first().map(|(_, rows)| Curve {
+        label: "preceding vehicle".into(),
+        points: rows.iter().map(|r| (r.values[7], r.values[8])).collect(),
+    });
+    let mut paths: Vec<Curve> = csvs
+        .iter()
+        .map(|(n, rows)| Curve {
+            label: label(n).into(),
+            points: rows.iter().map(|r| (r.values[1], r.values[2])).collect(),
+        })
+        .collect();
+    let xs = || {
+        csvs.iter()
+            .flat_map(|(_, rows)| rows.iter().map(|r| r.values[1]))
+    };
+    let (x0, x1) = crate::plots::range(xs(), 0.02);
+    let closest = csvs
+        .iter()
+        .find(|(n, _)| n == "dcbf")
+        .or(csvs.first())
+        .and_then(|(_, rows)| {
+            rows.iter()
+                .min_by(|a, b| a.values[9].total_cmp(&b.values[9]))
+                .copied()
+        });
+    let circles: Vec<(f64, f64, f64)> = closest
+        .map(|r| vec![(r.values[7], r.values[8] - case.y_offset, case.radius)])
+        .unwrap_or_default();
+    paths.extend(obstacle_path);
+    let lanes = vec![-2.0, 2.0, 6.0];
+    save(
+        &RoadView {
+            title: format!(
+                "scenario {k}: trajectories (dashed: the safety disk where the dCBF came closest)"
+            ),
+            paths: paths.clone(),
+            circles: circles.clone(),
+            shapes: vec![],
+            x_range: (x0, x1),
+            y_range: (-8.0, 12.0),
+            lanes: lanes.clone(),
+        },
+        &dir.join("trajectories"),
+    )?;
+    // Snapshots of the overtake: four instants, a window around the preceding vehicle.
+    let len = csvs.iter().map(|(_, r)| r.len()).min().unwrap_or(0);
+    if len > 0 {
+        let views = [0.15, 0.35, 0.55, 0.8]
+            .iter()
+            .map(|&f| {
+                let i = ((len - 1) as f64 * f) as usize;
+                let anchor = csvs[0].1[i].values;
+                let (ox, oy) = (anchor[7], anchor[8]);
+                let mut shapes: Vec<Shape> = csvs
+                    .iter()
+                    .enumerate()
+                    .map(|(c, (_, rows))| {
+                        let v = rows[i].values;
+                        Shape {
+                            cx: v[1],
+                            cy: v[2],
+                            heading: v[3],
+                            length: case.ego_length,
+                            width: case.ego_width,
+                            color: c,
+                        }
+                    })
+                    .collect();
+                shapes.push(Shape {
+                    cx: ox,
+                    cy: oy,
+                    heading: 0.0,
+                    length: case.obstacle_length,
+                    width: case.obstacle_width,
+                    color: usize::MAX,
+                });
+                RoadView {
+                    title: format!("t = {:.1} s", anchor[0]),
+                    paths: csvs
+                        .iter()
+                        .map(|(n, rows)| Curve {
+                            label: if f == 0.15 {
+                                label(n).into()
+                            } else {
+                                String::new()
+                            },
+                            points: rows[..=i]
+                                .iter()
+                                .map(|r| (r.values[1], r.values[2]))
+                                .collect(),
+                        })
+                        .collect(),
+                    circles: vec![(ox, oy - case.y_offset, case.radius)],
+                    shapes,
+                    x_range: (ox - 35.0, ox + 35.0),
+                    y_range: (-6.0, 10.0),
+                    lanes: lanes.clone(),
+                }
+            })
+            .collect();
+        save(&RoadGrid { views, cols: 2 }, &dir.join("snapshots"))?;
+    }
+    // Histogram of the per-episode minima of b, adaptive runs.
+    let series = adaptive
+        .iter()
+        .map(|r| {
+            let mins = read_run_csvs(dir, &r.name, count)?
+                .iter()
+                .map(|rows| {
+                    rows.iter()
+                        .map(|x| x.values[9])
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .collect();
+            Ok((label(&r.name).to_string(), mins))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    save(
+        &Histogram {
+            title: "per-episode minimum of b".into(),
+            x_label: "min b (m²)".into(),
+            series,
+            bins: 30,
+        },
+        &dir.join("min_b_histogram"),
+    )?;
+    Ok(())
+}
+
+/// Runs `trainer eval`.
+pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
+        bail!("--noise must be in [0, 1], got {}", args.noise);
+    }
+    if args.controllers.is_empty() {
+        bail!("--controllers must name at least one of nmpc, node, dcbf");
+    }
+    let case = CaseStudy::default();
+    let (scenarios, source_name) = scenarios_of(args, &case)?;
+    if args.plot_scenario >= scenarios.len() {
+        bail!(
+            "--plot-scenario {} is out of range ({} scenarios)",
+            args.plot_scenario,
+            scenarios.len()
+        );
+    }
+    let fixed = args.fixed.method(args.fixed_substeps)?;
+    // Every model is checked before anything is written.
+    let mut plan: Vec<(String, ControllerKind, SimConfig, Source)> = Vec::new();
+    let lidar = LidarConfig {
+        noise: args.noise,
+        ..LidarConfig::default()
+    };
+    let adaptive = crate::SolverKind::Dopri5.method(1)?;
+    for &c in &args.controllers {
+        let (controller, reference) = match c {
+            ControllerKind::Nmpc => (Controller::Nmpc(NmpcConfig::default()), ReferenceArg::Zero),
+            ControllerKind::Node => (
+                Controller::NeuralOde,
+                ReferenceArg::Model(args.models.join("node")),
+            ),
+            ControllerKind::Dcbf => (
+                Controller::Dcbf,
+                ReferenceArg::Model(args.models.join("dcbf")),
+            ),
+        };
+        let mut methods = vec![(c.name().to_string(), adaptive)];
+        if c != ControllerKind::Nmpc {
+            methods.push((format!("{}-fixed", c.name()), fixed));
+        }
+        for (name, method) in methods {
+            let cfg = SimConfig {
+                case: case.clone(),
+                lidar: lidar.clone(),
+                method,
+                controller: controller.clone(),
+            };
+            plan.push((name, c, cfg, Source::load(&reference)?));
+        }
+    }
+    prepare_output_dir(&args.out, args.force)?;
+    let total = plan.len() * scenarios.len();
+    let bar = ProgressBar::new(total as u64).with_style(
+        ProgressStyle::with_template(
+            "eval [{bar:30}] {pos}/{len} episodes {elapsed} (eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    // Serial on purpose: the step times are the table's, and must not share the cores.
+    let mut runs = Vec::with_capacity(plan.len());
+    for (name, c, cfg, src) in &plan {
+        bar.set_message(name.clone());
+        let mut episodes = Vec::with_capacity(scenarios.len());
+        let mut times = Vec::new();
+        for (i, s) in scenarios.iter().enumerate() {
+            let (csv, metrics, t) =
+                run_one(cfg, s, src).with_context(|| format!("{name}: scenario {i}"))?;
+            write_atomic(&episode_path(&args.out, name, i), csv.as_bytes())?;
+            times.extend(t);
+            episodes.push(EpisodeEntry {
+                index: i,
+                seed: s.seed,
+                metrics,
+            });
+            bar.inc(1);
+        }
+        let per: Vec<EpisodeMetrics> = episodes.iter().map(|e| e.metrics.clone()).collect();
+        runs.push(RunRecord {
+            name: name.clone(),
+            controller: c.name().to_string(),
+            solver: format!("{:?}", cfg.method),
+            summary: SetMetrics::from_episodes(&per, &times),
+            episodes,
+        });
+    }
+    bar.finish_and_clear();
+    let file = EvalFile {
+        scenarios: source_name,
+        count: scenarios.len(),
+        noise: args.noise,
+        runs,
+    };
+    write_atomic(
+        &args.out.join("metrics.json"),
+        serde_json::to_string_pretty(&file)?.as_bytes(),
+    )?;
+    let table = table_from_dir(&args.out)?;
+    write_atomic(&args.out.join("table.md"), table.as_bytes())?;
+    plots(&args.out, &file.runs, file.count, args.plot_scenario)?;
+    out.write_all(table.as_bytes())?;
+    writeln!(out, "-> {}", args.out.display())?;
+    Ok(())
+}
