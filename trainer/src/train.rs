@@ -61,6 +61,8 @@ pub enum ThetaArg {
     Head,
     /// One trainable positive constant.
     Param,
+    /// The case study's constant, not trained (an ablation).
+    Fixed,
 }
 
 /// Arguments of `trainer train`.
@@ -758,6 +760,7 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let theta_mode = match args.theta_p {
         ThetaArg::Head => ThetaMode::Head,
         ThetaArg::Param => ThetaMode::Param,
+        ThetaArg::Fixed => ThetaMode::Fixed,
     };
     let model = TrainModel::new(
         &case,

@@ -36,6 +36,8 @@ pub enum ThetaMode {
     Head,
     /// One positive parameter, the same for every observation.
     Param,
+    /// The initial value, not trained (the ablation that shows what training ϑp changes).
+    Fixed,
 }
 
 /// One period of a batch: the held observation and the state at the period's start.
@@ -133,7 +135,7 @@ impl TrainModel {
                 ThetaMode::Head => ThetaP::Head {
                     min: THETA_P_MIN as f32,
                 },
-                ThetaMode::Param => ThetaP::Fixed {
+                ThetaMode::Param | ThetaMode::Fixed => ThetaP::Fixed {
                     value: initial_theta_p as f32,
                 },
             };
@@ -236,6 +238,19 @@ impl TrainModel {
         }
     }
 
+    /// ϑp as a constant `[1, 1]`: the trained parameter, or the configuration's fixed value.
+    fn theta_constant(&self) -> Result<Option<Tensor>> {
+        if let Some(t) = self.theta_param()? {
+            return Ok(Some(t));
+        }
+        match (self.config.kind, self.config.theta_p) {
+            (Kind::Dcbf, ThetaP::Fixed { value }) => Ok(Some(
+                Tensor::from_vec(vec![f64::from(value)], (1, 1), &Device::Cpu)?.to_dtype(self.dtype)?,
+            )),
+            _ => Ok(None),
+        }
+    }
+
     /// The trained gains and (parameter mode) ϑp, as plain numbers.
     pub fn scalars(&self) -> Result<(Gains, Option<f64>)> {
         let gains = match self.gains()? {
@@ -288,7 +303,7 @@ impl TrainModel {
             Some(g) => Some(g.broadcast_as((b, 2))?.contiguous()?),
             None => None,
         };
-        let theta_const = match self.theta_param()? {
+        let theta_const = match self.theta_constant()? {
             Some(t) => Some(t.broadcast_as((b, 1))?.contiguous()?),
             None => None,
         };
