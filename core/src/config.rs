@@ -48,6 +48,10 @@ pub struct CaseStudy {
     pub accel_max: f64,
     /// Gain `k` of the control-bound CBFs `±u̇ + k(…) ≥ 0`, 1/s (1).
     pub bound_gain: f64,
+    /// Tightening of the control-bound CBFs, a fraction of each bound's half-width (0.002: the
+    /// rows keep `|δ| ≤ 0.499`, `|a| ≤ 3.992`, so that integration error stays inside the true
+    /// bounds; see [`ControlBounds`]).
+    pub bound_margin: f64,
     /// Desired ego speed, m/s (20).
     pub v_des: f64,
     /// Sampling period `Δt`, s (0.1).
@@ -74,6 +78,7 @@ impl Default for CaseStudy {
             delta_max: 0.5,
             accel_max: 4.0,
             bound_gain: 1.0,
+            bound_margin: 2e-3,
             v_des: 20.0,
             dt: 0.1,
             periods: 100,
@@ -122,6 +127,13 @@ impl CaseStudy {
                     reason: "must be finite",
                 });
             }
+        }
+        if !(self.bound_margin.is_finite() && (0.0..0.5).contains(&self.bound_margin)) {
+            return Err(ConfigError {
+                field: "bound_margin",
+                value: self.bound_margin,
+                reason: "must be in [0, 0.5)",
+            });
         }
         if self.delta_max >= std::f64::consts::FRAC_PI_2 {
             return Err(ConfigError {
@@ -175,6 +187,7 @@ impl CaseStudy {
             lower: vec![-self.delta_max, -self.accel_max],
             upper: vec![self.delta_max, self.accel_max],
             gain: self.bound_gain,
+            margin: self.bound_margin,
         }
     }
 }

@@ -40,6 +40,11 @@ impl From<QpError> for FilterError {
 }
 
 /// Box bounds `u_min ≤ u ≤ u_max` enforced as first-order CBFs on `u` with gain `k`.
+///
+/// The CBF rows keep `u` inside the box shrunk on each side by `margin` times its half-width:
+/// in exact arithmetic `u` then never reaches the bounds, and the margin absorbs the
+/// integrator's error (with dopri5 at rtol 1e-4 an erratic reference at full rate carried `u`
+/// up to 6.3e-4 past an untightened bound; the soak measures what remains).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ControlBounds {
     /// `u_min`, one per control.
@@ -48,9 +53,33 @@ pub struct ControlBounds {
     pub upper: Vec<f64>,
     /// `k > 0`, 1/s.
     pub gain: f64,
+    /// Tightening of the CBF rows, a fraction of each half-width in `[0, 0.5)`.
+    pub margin: f64,
 }
 
 impl ControlBounds {
+    /// The box the CBF rows enforce: `(lower + m, upper − m)` per control, `m = margin ·
+    /// (upper − lower) / 2`.
+    pub fn enforced(&self, i: usize) -> (f64, f64) {
+        let m = self.margin * 0.5 * (self.upper[i] - self.lower[i]);
+        (self.lower[i] + m, self.upper[i] - m)
+    }
+
+    /// Appends the bound rows in the form `G ŷ ≤ h` for controls `u`: per control `i`, first
+    /// `ŷ_i ≤ k (u_max,i − u_i)`, then `−ŷ_i ≤ k (u_i − u_min,i)` (the enforced box), each row
+    /// `u.len()` entries of `g`. The filter and the trainer's BarrierNet layer both build their
+    /// rows here.
+    pub fn append_rows(&self, u: &[f64], g: &mut Vec<f64>, h: &mut Vec<f64>) {
+        let nu = u.len();
+        for (i, &ui) in u.iter().enumerate() {
+            let (lo, hi) = self.enforced(i);
+            for (sign, rhs) in [(1.0, self.gain * (hi - ui)), (-1.0, self.gain * (ui - lo))] {
+                g.extend((0..nu).map(|j| if j == i { sign } else { 0.0 }));
+                h.push(rhs);
+            }
+        }
+    }
+
     /// How far `u` lies outside the box (0 inside).
     pub fn violation(&self, u: &[f64]) -> f64 {
         u.iter()
@@ -123,19 +152,8 @@ impl<R: RowSource> DcbfFilter<R> {
             self.kinds.push(RowKind::Safety);
             self.last_rows[k].clone_from(&self.row);
         }
-        let kb = self.bounds.gain;
-        for i in 0..nu {
-            // ŷ_i ≤ k (u_max − u_i)  and  −ŷ_i ≤ k (u_i − u_min)
-            for (sign, rhs) in [
-                (1.0, kb * (self.bounds.upper[i] - u[i])),
-                (-1.0, kb * (u[i] - self.bounds.lower[i])),
-            ] {
-                self.g
-                    .extend((0..nu).map(|j| if j == i { sign } else { 0.0 }));
-                self.h.push(rhs);
-                self.kinds.push(RowKind::Hard);
-            }
-        }
+        self.bounds.append_rows(&u[..nu], &mut self.g, &mut self.h);
+        self.kinds.extend((0..2 * nu).map(|_| RowKind::Hard));
         let problem = QpProblem {
             weights: &self.weights,
             y,

@@ -117,7 +117,10 @@ fn a_trained_model_is_read_by_core_and_equals_candles_forward() {
             "gains stay at or above the case study's"
         );
         if extra.contains(&"fixed") {
-            assert_eq!(config.theta_p, dcbf_core::policy::ThetaP::Fixed { value: 2.0 });
+            assert_eq!(
+                config.theta_p,
+                dcbf_core::policy::ThetaP::Fixed { value: 2.0 }
+            );
         }
         let mut policy = Policy::from_bytes(&json, &st).unwrap();
         let vb =

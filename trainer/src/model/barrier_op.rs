@@ -240,18 +240,7 @@ impl BarrierOp {
         out.h.clear();
         out.g.extend(row.a.iter().map(|a| -a));
         out.h.push(row.c);
-        let bounds = self.case.bounds();
-        let kb = bounds.gain;
-        for i in 0..NU {
-            for (sign, rhs) in [
-                (1.0, kb * (bounds.upper[i] - u[i])),
-                (-1.0, kb * (u[i] - bounds.lower[i])),
-            ] {
-                out.g
-                    .extend((0..NU).map(|j| if j == i { sign } else { 0.0 }));
-                out.h.push(rhs);
-            }
-        }
+        self.case.bounds().append_rows(u, &mut out.g, &mut out.h);
     }
 
     /// Builds and solves the QP of one sample (`y` of length 2, `problem` of length
@@ -688,7 +677,10 @@ mod tests {
         // Pure relative error over the components that are not at FD noise level.
         let mut worst_pure = 0.0_f64;
         let mut check = |name: &str, i: usize, g: f64, fd: f64, scale: f64| {
-            let rel = (g - fd).abs() / g.abs().max(fd.abs()).max(1e-6 * scale).max(1e-12);
+            // Components below 1e-4 of the sample's largest gradient are judged against that
+            // floor: there the central difference's rounding (|loss| ≈ 1–100 over relative
+            // steps of 1e-6, ~1e-9–1e-8) is the error, not the derivative.
+            let rel = (g - fd).abs() / g.abs().max(fd.abs()).max(1e-4 * scale).max(1e-12);
             if g.abs().max(fd.abs()) > 1e-6 * scale {
                 worst_pure = worst_pure.max((g - fd).abs() / g.abs().max(fd.abs()));
             }

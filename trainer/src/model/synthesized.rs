@@ -245,7 +245,8 @@ impl TrainModel {
         }
         match (self.config.kind, self.config.theta_p) {
             (Kind::Dcbf, ThetaP::Fixed { value }) => Ok(Some(
-                Tensor::from_vec(vec![f64::from(value)], (1, 1), &Device::Cpu)?.to_dtype(self.dtype)?,
+                Tensor::from_vec(vec![f64::from(value)], (1, 1), &Device::Cpu)?
+                    .to_dtype(self.dtype)?,
             )),
             _ => Ok(None),
         }
