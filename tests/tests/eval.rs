@@ -193,3 +193,38 @@ fn eval_and_reproduce_refuse_bad_input() {
         "{}"
     );
 }
+
+#[test]
+fn eval_runs_what_the_flags_ask_on_the_shipped_models() {
+    let out = temp_dir("solver");
+    let o = out.to_str().unwrap();
+    let report = trainer(&[
+        "eval",
+        "--models",
+        "../www/models",
+        "--count",
+        "2",
+        "--controllers",
+        "dcbf",
+        "--solver",
+        "dopri5",
+        "--noise",
+        "0",
+        "--out",
+        o,
+    ])
+    .unwrap();
+    assert!(report.contains("dCBF neural ODE"), "{report}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let runs: Vec<&str> = m["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(runs, ["dcbf"]);
+    assert!(!out.join("episodes/dcbf-fixed").exists());
+    // The shipped dCBF model is safe on these starts.
+    assert!(csv_min_b(&out, "dcbf", 2) >= -1e-3);
+}

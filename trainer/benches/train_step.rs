@@ -27,8 +27,8 @@ fn trainer(episodes: &[&EpisodeData], kind: Kind, solver: Solver) -> Trainer {
         0,
     )
     .unwrap();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    Trainer::new(model, 1e-3, threads, 10, 100, 30.0).unwrap()
+    // `trainer train`'s default split of each batch.
+    Trainer::new(model, 1e-3, 2, 10, 100, 30.0).unwrap()
 }
 
 fn bench(c: &mut Criterion) {

@@ -58,6 +58,10 @@ pub struct EvalArgs {
     /// The fixed-step solver the learned controllers also run with.
     #[arg(long, value_enum, default_value = "rk4")]
     pub fixed: SolverKind,
+    /// DESIGN.md's `--solver`: `dopri5` runs the learned controllers with the adaptive solver
+    /// only; a fixed-step solver (rk4, abm, euler) is taken as --fixed. Without it, both run.
+    #[arg(long, value_enum)]
+    pub solver: Option<SolverKind>,
     /// Its steps per 0.1 s period.
     #[arg(long, default_value_t = 1)]
     pub fixed_substeps: usize,
@@ -562,7 +566,12 @@ pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             scenarios.len()
         );
     }
-    let fixed = args.fixed.method(args.fixed_substeps)?;
+    let (fixed_kind, with_fixed) = match args.solver {
+        None => (args.fixed, true),
+        Some(SolverKind::Dopri5) => (args.fixed, false),
+        Some(k) => (k, true),
+    };
+    let fixed = fixed_kind.method(args.fixed_substeps)?;
     // Every model is checked before anything is written.
     let mut plan: Vec<(String, ControllerKind, SimConfig, Source)> = Vec::new();
     let lidar = LidarConfig {
@@ -583,7 +592,7 @@ pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             ),
         };
         let mut methods = vec![(c.name().to_string(), adaptive)];
-        if c != ControllerKind::Nmpc {
+        if c != ControllerKind::Nmpc && with_fixed {
             methods.push((format!("{}-fixed", c.name()), fixed));
         }
         for (name, method) in methods {

@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::lidar::LidarConfig;
-use dcbf_core::metrics::EpisodeMetrics;
+use dcbf_core::metrics::{quantile, EpisodeMetrics};
 use dcbf_core::policy::{Kind, ModelConfig, Policy};
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::rng::SimRng;
@@ -146,7 +146,8 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let jobs: Vec<(usize, usize)> = (0..cells.len())
         .flat_map(|c| (0..per_cell).map(move |i| (c, i)))
         .collect();
-    let results: Vec<anyhow::Result<(usize, EpisodeMetrics)>> = jobs
+    #[allow(clippy::type_complexity)]
+    let results: Vec<anyhow::Result<(usize, EpisodeMetrics, Vec<[f64; 4]>)>> = jobs
         .par_iter()
         .map(|&(c, i)| {
             let cell = &cells[c];
@@ -176,14 +177,25 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             let mut sim = Simulation::new(cfg, &scenario, reference)?;
             sim.run().with_context(|| format!("cell {c} episode {i}"))?;
             bar.inc(1);
-            Ok((c, sim.metrics(&[])))
+            let at_relaxations: Vec<[f64; 4]> = sim
+                .samples()
+                .iter()
+                .filter(|s| s.relaxed)
+                .map(|s| {
+                    let edge = (s.b + cs.radius * cs.radius).max(0.0).sqrt() - cs.radius;
+                    [s.x[3], s.x[0] - s.obstacle[0], edge, s.slack]
+                })
+                .collect();
+            Ok((c, sim.metrics(&[]), at_relaxations))
         })
         .collect();
     bar.finish_and_clear();
     let mut totals: Vec<Totals> = cells.iter().map(|_| Totals::default()).collect();
+    let mut relaxations: Vec<[f64; 4]> = Vec::new();
     for r in results {
-        let (c, m) = r?;
+        let (c, m, at) = r?;
         totals[c].add(&m);
+        relaxations.extend(at);
     }
     writeln!(out, "| reference | LiDAR noise | obstacles | integrator | episodes | min b (m²) | below −1e-3 | relaxed episodes (samples) | max slack | bound violations (largest) | collisions |")?;
     writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|")?;
@@ -225,5 +237,41 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         all.episodes, all.min_b, all.below, all.relaxed_episodes, all.relaxed_samples, all.max_slack,
         all.bound_violations, all.max_bound_violation, all.collisions
     )?;
+    report_relaxations(&relaxations, out)?;
+    Ok(())
+}
+
+/// Where the QP was infeasible: the state at every relaxed 0.01 s sample, as quantiles.
+fn report_relaxations(at: &[[f64; 4]], out: &mut dyn Write) -> anyhow::Result<()> {
+    if at.is_empty() {
+        writeln!(out, "\nNo relaxed QP sample.")?;
+        return Ok(());
+    }
+    writeln!(
+        out,
+        "\nAt the {} relaxed samples (quantiles 0 / 10 / 50 / 90 / 100 %):\n",
+        at.len()
+    )?;
+    writeln!(out, "| quantity | min | p10 | median | p90 | max |")?;
+    writeln!(out, "|---|---|---|---|---|---|")?;
+    let names = [
+        "speed v (m/s)",
+        "longitudinal gap px − x_obstacle (m)",
+        "distance to the disk's edge √(b + r²) − r (m)",
+        "slack (m²/s³)",
+    ];
+    for (k, name) in names.iter().enumerate() {
+        let v: Vec<f64> = at.iter().map(|a| a[k]).collect();
+        let q = |p: f64| quantile(&v, p).unwrap_or(f64::NAN);
+        writeln!(
+            out,
+            "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            q(0.0),
+            q(0.1),
+            q(0.5),
+            q(0.9),
+            q(1.0)
+        )?;
+    }
     Ok(())
 }

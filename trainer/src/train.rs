@@ -112,9 +112,10 @@ pub struct TrainArgs {
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Threads: each batch is split into this many parts computed in parallel (0: one per
-    /// core). Candle's own kernels run single-threaded (its small matrix products are slower
-    /// in parallel).
-    #[arg(long, default_value_t = 0)]
+    /// core). The default, 2, gives the same model on every machine (dopri5's steps are chosen
+    /// per part); candle's own kernels run single-threaded (its small matrix products are
+    /// slower in parallel).
+    #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// At most this many batches per epoch (for quick runs).
     #[arg(long)]
