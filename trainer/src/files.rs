@@ -32,6 +32,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 /// Makes sure `dir` can receive a command's output: it must not exist, or be empty, or `force`
 /// must be given. Creates it.
 pub fn prepare_output_dir(dir: &Path, force: bool) -> anyhow::Result<()> {
+    check_output_dir(dir, force)?;
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+}
+
+/// The check of [`prepare_output_dir`] alone, creating nothing (for commands that read their
+/// inputs before they write).
+pub fn check_output_dir(dir: &Path, force: bool) -> anyhow::Result<()> {
     if dir.exists() {
         if !dir.is_dir() {
             bail!("{} exists and is not a directory", dir.display());
@@ -47,7 +54,7 @@ pub fn prepare_output_dir(dir: &Path, force: bool) -> anyhow::Result<()> {
             );
         }
     }
-    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+    Ok(())
 }
 
 /// Reads a whole file, with its name in the error.

@@ -13,7 +13,7 @@
 //! epoch, exactly: weights in f64, optimiser state, the epoch counter) for `--resume`.
 
 use crate::dataset::{self, Dataset};
-use crate::files::{prepare_output_dir, read, write_atomic};
+use crate::files::{check_output_dir, prepare_output_dir, read, write_atomic};
 use crate::model::ode::Solver;
 use crate::model::optim::RmsProp;
 use crate::model::policy_net::{serialize, tensor_entry, varmap_bytes};
@@ -724,7 +724,7 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         }
         Some(s)
     } else {
-        prepare_output_dir(&args.out, args.force)?;
+        check_output_dir(&args.out, args.force)?;
         None
     };
     let data = dataset::load(&args.data)?;
@@ -748,6 +748,10 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         ModelArg::Dcbf => Kind::Dcbf,
     };
     let init = args.init.as_deref().map(load_init).transpose()?;
+    if resumed.is_none() {
+        // Every input has been read and checked: only now create the output folder.
+        prepare_output_dir(&args.out, args.force)?;
+    }
     let (config, scale) = match (&resumed, &init) {
         (Some(s), _) => (s.config.clone(), s.loss_scale),
         (None, Some((c, _))) => {
