@@ -49,6 +49,9 @@ impl Default for StartSampler {
 
 /// The guarantee's preconditions for the case study's disk around `obstacle` at `t = 0`:
 /// `b > 0`, `ψ1 ≥ 0`, `ψ2(x, u) ≥ 0`; the reason names the first that fails.
+///
+/// The chain and the dCBF row must also be finite: finite but huge coordinates (`px = -1e300`)
+/// overflow `b` to `+∞`, which would "meet" `b > 0` while every QP built from the row fails.
 pub fn check_preconditions(
     cs: &CaseStudy,
     x: &[f64; 4],
@@ -59,6 +62,13 @@ pub fn check_preconditions(
     let mut row = DcbfRow::default();
     rows.row(0, &cs.params(), x, u, 0.0, &mut row)
         .map_err(|err| err.to_string())?;
+    let names = ["b", "psi1", "psi2", "a[0]", "a[1]", "c"];
+    let values = row.psi.iter().chain(&row.a).chain([&row.c]);
+    if let Some((name, v)) = names.iter().zip(values).find(|(_, v)| !v.is_finite()) {
+        return Err(format!(
+            "unsafe start: {name} = {v} overflows (the state is too far out for the dCBF row)"
+        ));
+    }
     for (k, name) in ["b", "psi1", "psi2"].iter().enumerate() {
         let ok = if k == 0 {
             row.psi[0] > 0.0

@@ -3,6 +3,7 @@
 
 mod closed_loop;
 mod common;
+mod fuzz_regressions;
 mod hocbf;
 mod integrator;
 mod lidar;
