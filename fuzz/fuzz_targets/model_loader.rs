@@ -186,6 +186,9 @@ fn check(policy: &mut Policy, u: &mut Unstructured<'_>) -> Result<()> {
     let n = policy.input_dim();
     let x = input(u, n)?;
     let out = policy.forward(&x);
+    if dcbf_fuzz::verbose() {
+        eprintln!("model_loader forward({x:?}) = {out:?}");
+    }
     if let Ok(o) = &out {
         assert!(
             o.y.iter().all(|v| v.is_finite()) && o.theta_p.is_finite(),

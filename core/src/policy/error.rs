@@ -101,6 +101,12 @@ pub enum PolicyError {
         /// Index of the first non-finite value in the full (concatenated) input.
         index: usize,
     },
+    /// A finite input drove the network out of the f32 range: an output is NaN or infinite.
+    #[error("network output `{output}` is not finite (the input overflows f32 in the network)")]
+    NonFiniteOutput {
+        /// `y[0]`, `y[1]` or `theta_p`.
+        output: String,
+    },
     /// [`Policy::forward_with_prefix`](super::Policy::forward_with_prefix) was called without a
     /// valid prefix (never set, or the last `set_prefix` failed).
     #[error("forward_with_prefix called before a successful set_prefix")]

@@ -313,7 +313,9 @@ impl Policy {
     /// Evaluates the network on a raw (unnormalised) input of length [`Policy::input_dim`].
     ///
     /// f32 throughout; each pre-activation is `(Σ_i W[o][i]·x_norm[i]) + b[o]` with the sum taken
-    /// in increasing `i`. Errors on a wrong length or a non-finite value; the policy stays usable.
+    /// in increasing `i`. Errors on a wrong length, a non-finite value, or a non-finite output
+    /// ([`PolicyError::NonFiniteOutput`]: the input overflows f32 inside the network); the policy
+    /// stays usable.
     /// Allocates nothing.
     pub fn forward(&mut self, input: &[f32]) -> Result<PolicyOutput, PolicyError> {
         let n = self.input_dim();
@@ -333,7 +335,7 @@ impl Policy {
         let acc = &mut self.acts[0];
         acc.fill(0.0);
         accumulate_columns(acc, &self.dense[0].weight_t, &self.norm);
-        Ok(self.finish())
+        self.finish()
     }
 
     /// Caches the first layer's partial product with the first `prefix.len()` (raw) inputs,
@@ -393,11 +395,12 @@ impl Policy {
         let acc = &mut self.acts[0];
         acc.copy_from_slice(&self.prefix_acc);
         accumulate_columns(acc, &first.weight_t[k * first.n_out()..], &self.norm[k..]);
-        Ok(self.finish())
+        self.finish()
     }
 
-    /// Given layer 0's bias-free sum in `acts[0]`, finishes the network.
-    fn finish(&mut self) -> PolicyOutput {
+    /// Given layer 0's bias-free sum in `acts[0]`, finishes the network; an output that is not
+    /// finite (a finite but extreme input, or weights, overflowing f32) is an error.
+    fn finish(&mut self) -> Result<PolicyOutput, PolicyError> {
         let n_layers = self.dense.len();
         let activation = self.config.activation;
         for l in 0..n_layers {
@@ -438,7 +441,17 @@ impl Policy {
         {
             *y = s * o;
         }
-        PolicyOutput { y, theta_p }
+        if let Some(i) = y.iter().position(|v| !v.is_finite()) {
+            return Err(PolicyError::NonFiniteOutput {
+                output: format!("y[{i}]"),
+            });
+        }
+        if !theta_p.is_finite() {
+            return Err(PolicyError::NonFiniteOutput {
+                output: "theta_p".to_owned(),
+            });
+        }
+        Ok(PolicyOutput { y, theta_p })
     }
 
     /// The weights as `model.safetensors` bytes with candle-nn's keys and layouts

@@ -1,6 +1,7 @@
 //! Regression tests for what the fuzz targets (fuzz/, scripts/fuzz.sh) caught, each named after
 //! the bug and holding the minimised input.
 
+use dcbf_core::policy::{Kind, ModelConfig, Policy, PolicyError};
 use dcbf_core::prelude::*;
 use dcbf_core::scenario::{parse_scenarios, ScenarioError};
 use wasm_bindgen_test::wasm_bindgen_test;
@@ -26,4 +27,30 @@ fn scenario_whose_barrier_overflows_to_infinity_is_rejected() {
     // A start far out but within range is still accepted.
     let ok = r#"{"scenarios": [{"ego": {"px": -1e6, "py": 0}}]}"#;
     assert_eq!(parse_scenarios(ok.as_bytes(), &cs).map(|s| s.len()), Ok(1));
+}
+
+/// fuzz target `model_loader`: `forward` on a finite input returned `Ok` with `y = [NaN, NaN]`
+/// and `ϑp = +∞` (the shipped model, a few inputs at `3e38`, f32 overflow inside the network).
+/// Minimised: one input, no hidden layer, `input_std = 1e-3`, input `3e38` (normalised to
+/// `+∞`). A non-finite output is now `PolicyError::NonFiniteOutput`, on both forward paths, and
+/// the policy stays usable.
+#[wasm_bindgen_test(unsupported = test)]
+fn policy_output_that_overflows_f32_is_a_typed_error() {
+    let mut config = ModelConfig::default_shape(Kind::Node);
+    config.layers = vec![1, 2];
+    config.input_mean = vec![0.0];
+    config.input_std = vec![1e-3];
+    let mut policy = Policy::random(config, 0).unwrap();
+    let err = policy.forward(&[3.0e38]).unwrap_err();
+    assert_eq!(
+        err,
+        PolicyError::NonFiniteOutput {
+            output: "y[0]".into()
+        }
+    );
+    policy.set_prefix(&[]).unwrap();
+    let err = policy.forward_with_prefix(&[3.0e38]).unwrap_err();
+    assert!(matches!(err, PolicyError::NonFiniteOutput { .. }), "{err:?}");
+    let out = policy.forward(&[1.0]).unwrap();
+    assert!(out.y.iter().chain([&out.theta_p]).all(|v| v.is_finite()));
 }
