@@ -7,7 +7,7 @@
 //! answered with the relaxed solution (minimum slack on the dCBF rows, control bounds kept) and a
 //! status that says so.
 
-use crate::hocbf::{DcbfRow, HocbfError, HocbfParams, RowSource};
+use crate::hocbf::{check_vec, DcbfRow, HocbfError, HocbfParams, RowSource};
 use crate::qp::{DenseQp, QpError, QpProblem, QpSolution, QpSolver, RowKind};
 use thiserror::Error;
 
@@ -23,6 +23,9 @@ pub enum FilterError {
     /// The reference has the wrong length or is not finite.
     #[error("reference y: {0}")]
     Reference(String),
+    /// The control bounds do not have one entry per control.
+    #[error("control bounds: {0}")]
+    Bounds(String),
 }
 
 // The variants print their cause themselves, so they do not also expose it as `source` (an
@@ -102,12 +105,22 @@ impl<R: RowSource> DcbfFilter<R> {
     }
 
     /// Filters the reference `y` at `(x, u, t)`; the result is in [`Self::solution`] (`yhat` is
-    /// `u̇*`, `status` says whether the dCBF rows had to be relaxed).
+    /// `u̇*`, `status` says whether the dCBF rows had to be relaxed). `x`, `u` and `y` of the wrong
+    /// length or not finite, and bounds without one entry per control, are typed errors.
     pub fn filter(&mut self, x: &[f64], u: &[f64], t: f64, y: &[f64]) -> Result<(), FilterError> {
         let nu = self.rows.nu();
         if y.len() != nu || y.iter().any(|v| !v.is_finite()) {
             return Err(FilterError::Reference(format!(
                 "expected {nu} finite numbers, got {y:?}"
+            )));
+        }
+        // Checked here too, not only by the row source: with no barrier no row is asked for.
+        check_vec("x", x, self.rows.nx())?;
+        check_vec("u", u, nu)?;
+        let (lower, upper) = (self.bounds.lower.len(), self.bounds.upper.len());
+        if lower != nu || upper != nu {
+            return Err(FilterError::Bounds(format!(
+                "lower has {lower} and upper {upper} entries, expected {nu} (one per control)"
             )));
         }
         let nb = self.rows.n_rows();

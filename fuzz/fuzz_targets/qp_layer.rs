@@ -203,6 +203,9 @@ fn check_kkt(name: &str, p: &Prob, sol: &QpSolution) {
 fn qp(u: &mut Unstructured<'_>) -> Result<()> {
     let well = u.arbitrary::<bool>()?;
     let p = problem(u, well)?;
+    if dcbf_fuzz::verbose() {
+        eprintln!("qp_layer problem: {p:?}");
+    }
     let view = p.view();
     let mut dense = DenseQp::new();
     let mut sol = QpSolution::new();
@@ -325,6 +328,12 @@ fn filter(u: &mut Unstructured<'_>) -> Result<()> {
     }
     let t = num(u, well, 0.0, 10.0)?;
     let y = vec_of(u, 2, well, -20.0, 20.0)?;
+    if dcbf_fuzz::verbose() {
+        eprintln!(
+            "qp_layer filter input: {:?} {:?} {:?} x {x:?} u {uu:?} t {t} y {y:?}",
+            f.rows, f.bounds, f.params
+        );
+    }
     let result = f.filter(&x, &uu, t, &y);
     if dcbf_fuzz::verbose() {
         eprintln!("qp_layer filter: {:?}", result.as_ref().map(|_| f.solution.status));

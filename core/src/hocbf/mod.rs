@@ -20,6 +20,7 @@ mod params;
 mod row;
 
 pub use bicycle::BicycleDisk;
+pub(crate) use error::check_vec;
 pub use error::HocbfError;
 pub use generic::{relative_degree, GenericHocbf};
 pub use params::HocbfParams;

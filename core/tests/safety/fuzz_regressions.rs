@@ -1,6 +1,8 @@
 //! Regression tests for what the fuzz targets (fuzz/, scripts/fuzz.sh) caught, each named after
 //! the bug and holding the minimised input.
 
+use dcbf_core::filter::FilterError;
+use dcbf_core::hocbf::HocbfError;
 use dcbf_core::policy::{Kind, ModelConfig, Policy, PolicyError};
 use dcbf_core::prelude::*;
 use dcbf_core::scenario::{parse_scenarios, ScenarioError};
@@ -53,4 +55,32 @@ fn policy_output_that_overflows_f32_is_a_typed_error() {
     assert!(matches!(err, PolicyError::NonFiniteOutput { .. }), "{err:?}");
     let out = policy.forward(&[1.0]).unwrap();
     assert!(out.y.iter().chain([&out.theta_p]).all(|v| v.is_finite()));
+}
+
+/// fuzz target `qp_layer`: `DcbfFilter::filter` with no barrier and an empty `u` panicked
+/// (index out of bounds): only the row source checked `x` and `u`, and with no barrier it is
+/// never asked. Bounds with fewer entries than controls panicked the same way. Both are now
+/// typed errors, and the filter works afterwards.
+#[wasm_bindgen_test(unsupported = test)]
+fn filter_without_barriers_checks_u_and_the_bounds() {
+    let cs = CaseStudy::default();
+    let rows = BicycleDisk::new(cs.bicycle(), Vec::new());
+    let mut f = DcbfFilter::new(rows, cs.bounds(), cs.params());
+    let x = [2.2e-308, -4.94, 0.17, -13.4];
+    let y = [5.1, 2.6];
+    let err = f.filter(&x, &[], 1e12, &y).unwrap_err();
+    let expected = HocbfError::Dimension {
+        what: "u",
+        expected: 2,
+        found: 0,
+    };
+    assert_eq!(err, FilterError::Hocbf(expected));
+    let err = f.filter(&x[..3], &[0.0, 0.0], 0.0, &y).unwrap_err();
+    assert!(matches!(err, FilterError::Hocbf(HocbfError::Dimension { what: "x", .. })));
+    f.bounds.upper.pop();
+    let err = f.filter(&x, &[0.0, 0.0], 0.0, &y).unwrap_err();
+    assert!(matches!(err, FilterError::Bounds(_)), "{err:?}");
+    f.bounds = cs.bounds();
+    f.filter(&x, &[0.0, 0.0], 0.0, &y).unwrap();
+    assert_eq!(f.solution.status, QpStatus::Solved);
 }
