@@ -19,7 +19,10 @@ use libfuzzer_sys::fuzz_target;
 fn check_episode(bytes: &[u8], steps: usize, rays: usize) {
     let loaded = EpisodeData::from_safetensors(bytes, steps, rays, "episode");
     if dcbf_fuzz::verbose() {
-        eprintln!("dataset_loader episode: {:?}", loaded.as_ref().map(EpisodeData::steps));
+        eprintln!(
+            "dataset_loader episode: {:?}",
+            loaded.as_ref().map(EpisodeData::steps)
+        );
     }
     let Ok(ep) = loaded else {
         return;
@@ -32,7 +35,10 @@ fn check_episode(bytes: &[u8], steps: usize, rays: usize) {
     assert_eq!(ep.t.len(), steps);
     assert!(ep.lidar.iter().all(|v| v.is_finite()), "non-finite lidar");
     let f64s = [&ep.state, &ep.obstacle, &ep.u, &ep.u_next, &ep.t];
-    assert!(f64s.iter().all(|a| a.iter().all(|v| v.is_finite())), "non-finite value");
+    assert!(
+        f64s.iter().all(|a| a.iter().all(|v| v.is_finite())),
+        "non-finite value"
+    );
     let again = ep.to_safetensors(rays).expect("a loaded episode writes");
     let back = EpisodeData::from_safetensors(&again, steps, rays, "again")
         .unwrap_or_else(|e| panic!("a written episode does not load: {e:#}"));
@@ -48,7 +54,9 @@ fn structured_episode(u: &mut Unstructured<'_>) -> Result<(Vec<u8>, usize, usize
         Ok(f64_bytes(&v))
     };
     let s = steps as u64;
-    let lidar: Vec<f32> = (0..steps * rays).map(|_| any_f32(u)).collect::<Result<_>>()?;
+    let lidar: Vec<f32> = (0..steps * rays)
+        .map(|_| any_f32(u))
+        .collect::<Result<_>>()?;
     let mut tensors = vec![
         RawTensor::new("lidar", "F32", &[s, rays as u64], f32_bytes(&lidar)),
         RawTensor::new("obstacle", "F64", &[s, 3], f64s(u, steps * 3)?),
@@ -86,7 +94,10 @@ fn structured_episode(u: &mut Unstructured<'_>) -> Result<(Vec<u8>, usize, usize
 fn check_manifest(bytes: &[u8]) {
     let parsed = serde_json::from_slice::<Manifest>(bytes);
     if dcbf_fuzz::verbose() {
-        eprintln!("dataset_loader manifest: {:?}", parsed.as_ref().map(|m| m.files.len()));
+        eprintln!(
+            "dataset_loader manifest: {:?}",
+            parsed.as_ref().map(|m| m.files.len())
+        );
     }
     if let Ok(m) = parsed {
         let text = serde_json::to_vec(&m).expect("a manifest serialises");
@@ -131,7 +142,11 @@ fn structured_manifest(u: &mut Unstructured<'_>) -> Result<String> {
             format!("\"name\": \"episodes/{i:04}.safetensors\""),
             "\"sha256\": \"00\"".to_owned(),
         ];
-        for (key, scale) in [("min_b", 1e3), ("max_bound_violation", 1.0), ("fallbacks", 10.0)] {
+        for (key, scale) in [
+            ("min_b", 1e3),
+            ("max_bound_violation", 1.0),
+            ("fallbacks", 10.0),
+        ] {
             if u.ratio(15u8, 16)? {
                 e.push(format!("\"{key}\": {}", json_number(u, scale)?));
             }

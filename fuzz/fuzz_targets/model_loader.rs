@@ -79,32 +79,62 @@ fn small_model(u: &mut Unstructured<'_>) -> Result<(String, Vec<RawTensor>)> {
     }
     let head = depth >= 3 && u.ratio(1u8, 2)?;
     let input = layers[0].min(64);
-    let input_len = if u.ratio(15u8, 16)? { input } else { u.int_in_range(0..=8)? };
+    let input_len = if u.ratio(15u8, 16)? {
+        input
+    } else {
+        u.int_in_range(0..=8)?
+    };
     let mut f = vec![
         format!(
             "\"format\": \"{}\"",
-            if u.ratio(31u8, 32)? { "dcbf-model" } else { "other" }
+            if u.ratio(31u8, 32)? {
+                "dcbf-model"
+            } else {
+                "other"
+            }
         ),
-        format!("\"version\": {}", if u.ratio(31u8, 32)? { "1" } else { "2" }),
+        format!(
+            "\"version\": {}",
+            if u.ratio(31u8, 32)? { "1" } else { "2" }
+        ),
         format!("\"kind\": \"{}\"", u.choose(&["dcbf", "node", "mpc"])?),
         format!(
             "\"layers\": [{}]",
-            layers.iter().map(usize::to_string).collect::<Vec<_>>().join(",")
+            layers
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(",")
         ),
-        format!("\"activation\": \"{}\"", u.choose(&["relu", "tanh", "relu", "gelu"])?),
+        format!(
+            "\"activation\": \"{}\"",
+            u.choose(&["relu", "tanh", "relu", "gelu"])?
+        ),
         format!("\"input_mean\": {}", json_array(u, input_len, 30.0, false)?),
         format!("\"input_std\": {}", json_array(u, input_len, 10.0, true)?),
     ];
     if u.ratio(1u8, 2)? {
-        f.push(format!("\"output_scale\": {}", json_array(u, 2, 2.0, false)?));
+        f.push(format!(
+            "\"output_scale\": {}",
+            json_array(u, 2, 2.0, false)?
+        ));
     }
     if head {
-        f.push(format!("\"theta_p\": {{\"mode\": \"head\", \"min\": {}}}", json_number(u, 1.0)?));
+        f.push(format!(
+            "\"theta_p\": {{\"mode\": \"head\", \"min\": {}}}",
+            json_number(u, 1.0)?
+        ));
     } else if u.ratio(1u8, 2)? {
-        f.push(format!("\"theta_p\": {{\"mode\": \"fixed\", \"value\": {}}}", json_number(u, 4.0)?));
+        f.push(format!(
+            "\"theta_p\": {{\"mode\": \"fixed\", \"value\": {}}}",
+            json_number(u, 4.0)?
+        ));
     }
     if u.ratio(1u8, 4)? {
-        f.push(format!("\"gains\": {{\"p\": {}}}", json_array(u, 2, 4.0, true)?));
+        f.push(format!(
+            "\"gains\": {{\"p\": {}}}",
+            json_array(u, 2, 4.0, true)?
+        ));
     }
     if u.ratio(1u8, 8)? {
         f.push("\"training\": {\"seed\": 1, \"nested\": [null, {}]}".to_owned());
@@ -121,7 +151,11 @@ fn small_model(u: &mut Unstructured<'_>) -> Result<(String, Vec<RawTensor>)> {
         Ok(())
     };
     for (i, pair) in layers.windows(2).enumerate() {
-        push(u, format!("l{i}.weight"), vec![pair[1] as u64, pair[0] as u64])?;
+        push(
+            u,
+            format!("l{i}.weight"),
+            vec![pair[1] as u64, pair[0] as u64],
+        )?;
         push(u, format!("l{i}.bias"), vec![pair[1] as u64])?;
     }
     if head || u.ratio(1u8, 16)? {
@@ -146,7 +180,10 @@ fn edit(u: &mut Unstructured<'_>, mut tensors: Vec<RawTensor>) -> Result<Vec<u8>
         tensors.push(RawTensor::new(name, "F32", &[1], f32_bytes(&[1.0])));
     }
     if tensors.len() > 1 && u.ratio(1u8, 12)? {
-        let (i, j) = (u.choose_index(tensors.len())?, u.choose_index(tensors.len())?);
+        let (i, j) = (
+            u.choose_index(tensors.len())?,
+            u.choose_index(tensors.len())?,
+        );
         tensors.swap(i, j);
     }
     let header_len = if u.ratio(1u8, 24)? {
@@ -198,7 +235,11 @@ fn check(policy: &mut Policy, u: &mut Unstructured<'_>) -> Result<()> {
             ThetaP::Head { min } => min,
             ThetaP::Fixed { value } => value,
         };
-        assert!(o.theta_p >= min, "theta_p {} below its minimum {min}", o.theta_p);
+        assert!(
+            o.theta_p >= min,
+            "theta_p {} below its minimum {min}",
+            o.theta_p
+        );
     }
     let k = u.int_in_range(0..=n)?;
     policy.set_prefix(&x[..k]).expect("a finite prefix");
@@ -232,7 +273,10 @@ fn check(policy: &mut Policy, u: &mut Unstructured<'_>) -> Result<()> {
 fn run(u: &mut Unstructured<'_>, json: &[u8], st: &[u8]) {
     let loaded = Policy::from_bytes(json, st);
     if dcbf_fuzz::verbose() {
-        eprintln!("model_loader: {:?}", loaded.as_ref().map(|p| p.config().layers.clone()));
+        eprintln!(
+            "model_loader: {:?}",
+            loaded.as_ref().map(|p| p.config().layers.clone())
+        );
     }
     if let Ok(mut policy) = loaded {
         let _ = check(&mut policy, u);

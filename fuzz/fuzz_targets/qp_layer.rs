@@ -8,7 +8,8 @@
 //! `Relaxed` holds only finite numbers, `λ ≥ 0` and a finite `s* ≥ 0`; on a well-scaled problem
 //! (every number in a moderate range) a `Solved` point satisfies every row and a `Relaxed` one
 //! every hard row and every loosened safety row, with `H(ŷ − y) + Gᵀλ = 0`, within a tolerance,
-//! and the two solvers' objectives agree when both say `Solved`; a filtered control rate of a
+//! and when both solvers say `Solved` the dense point is optimal (Clarabel's may not beat it
+//! beyond the duality bound) and Clarabel's is within `1e-3` of it; a filtered control rate of a
 //! well-scaled state satisfies the dCBF rows (`Solved`) and always the control-bound rows.
 #![no_main]
 
@@ -94,7 +95,9 @@ fn problem(u: &mut Unstructured<'_>, well: bool) -> Result<Prob> {
             }
         })
         .collect::<Result<Vec<_>>>()?;
-    let y = (0..len(u, n)?).map(|_| value(u, well)).collect::<Result<Vec<_>>>()?;
+    let y = (0..len(u, n)?)
+        .map(|_| value(u, well))
+        .collect::<Result<Vec<_>>>()?;
     let mut g: Vec<f64> = Vec::with_capacity(r * n);
     let mut h = Vec::with_capacity(r);
     for i in 0..r {
@@ -102,12 +105,19 @@ fn problem(u: &mut Unstructured<'_>, well: bool) -> Result<Prob> {
             // A copy, the opposite or a rescaled copy of an earlier row.
             0 | 1 if i > 0 => {
                 let j = u.int_in_range(0..=i - 1)?;
-                let factor: f64 = *u.choose(&[1.0, -1.0, 1e-8, 1e8, 2.0])?;
-                let factor = if well { factor.clamp(-1.0, 2.0) } else { factor };
+                let factor: f64 = if well {
+                    *u.choose(&[1.0, -1.0, 2.0])?
+                } else {
+                    *u.choose(&[1.0, -1.0, 1e-8, 1e8, 2.0])?
+                };
                 for k in 0..n {
                     g.push(factor * g[j * n + k]);
                 }
-                h.push(if u.ratio(1u8, 2)? { factor * h[j] } else { value(u, well)? });
+                h.push(if u.ratio(1u8, 2)? {
+                    factor * h[j]
+                } else {
+                    value(u, well)?
+                });
             }
             2 => {
                 g.extend(std::iter::repeat_n(0.0, n));
@@ -115,7 +125,11 @@ fn problem(u: &mut Unstructured<'_>, well: bool) -> Result<Prob> {
             }
             _ => {
                 for _ in 0..n {
-                    g.push(if u.ratio(1u8, 4)? { 0.0 } else { value(u, well)? });
+                    g.push(if u.ratio(1u8, 4)? {
+                        0.0
+                    } else {
+                        value(u, well)?
+                    });
                 }
                 h.push(value(u, well)?);
             }
@@ -162,15 +176,22 @@ fn check_solution(name: &str, p: &Prob, sol: &QpSolution) {
         "{name}: non-finite number in a {:?} solution: {sol:?} of {p:?}",
         sol.status
     );
-    assert!(sol.lambda.iter().all(|&l| l >= 0.0), "{name}: negative multiplier {sol:?}");
+    assert!(
+        sol.lambda.iter().all(|&l| l >= 0.0),
+        "{name}: negative multiplier {sol:?}"
+    );
     if let QpStatus::Relaxed { slack } = sol.status {
-        assert!(slack.is_finite() && slack >= 0.0, "{name}: slack {slack} of {p:?}");
+        assert!(
+            slack.is_finite() && slack >= 0.0,
+            "{name}: slack {slack} of {p:?}"
+        );
     }
 }
 
-/// On a well-scaled problem: primal feasibility (of the loosened rows when relaxed) and
-/// stationarity `H(ŷ − y) + Gᵀλ = 0`.
-fn check_kkt(name: &str, p: &Prob, sol: &QpSolution) {
+/// On a well-scaled problem: primal feasibility (of the loosened rows when relaxed) to `tol`
+/// and stationarity `H(ŷ − y) + Gᵀλ = 0` to `100 tol`, both relative to the terms' sizes (an
+/// interior-point method earns a looser `tol` than the exact active-set one).
+fn check_kkt(name: &str, p: &Prob, sol: &QpSolution, tol: f64) {
     let n = p.w.len();
     let shift = match sol.status {
         QpStatus::Solved => 0.0,
@@ -179,9 +200,14 @@ fn check_kkt(name: &str, p: &Prob, sol: &QpSolution) {
     let yn = norm(&sol.yhat);
     for i in 0..p.h.len() {
         let row = &p.g[i * n..(i + 1) * n];
-        let rhs = p.h[i] + if p.kinds[i] == RowKind::Safety { shift } else { 0.0 };
+        let rhs = p.h[i]
+            + if p.kinds[i] == RowKind::Safety {
+                shift
+            } else {
+                0.0
+            };
         let lhs = dot(row, &sol.yhat);
-        let tol = 1e-7 * (1.0 + rhs.abs() + norm(row) * yn);
+        let tol = tol * (1.0 + rhs.abs() + norm(row) * yn);
         assert!(
             lhs <= rhs + tol,
             "{name}: {:?} point violates row {i}: {lhs} > {rhs} (+{tol})\n{p:?}\n{sol:?}",
@@ -194,10 +220,35 @@ fn check_kkt(name: &str, p: &Prob, sol: &QpSolution) {
         let res = p.w[j] * (sol.yhat[j] - p.y[j]) + gt_l;
         let scale = 1.0 + p.w[j] * (sol.yhat[j].abs() + p.y[j].abs()) + 10.0 * lam_scale;
         assert!(
-            res.abs() <= 1e-6 * scale,
+            res.abs() <= 100.0 * tol * scale,
             "{name}: stationarity residual {res} in component {j}\n{p:?}\n{sol:?}"
         );
     }
+}
+
+/// The dense solver's `Solved` point is optimal: by convexity and its KKT conditions, every
+/// point `z` has `f(z) ≥ f(ŷ) − Σ λᵢ (Gᵢz − hᵢ)⁺` (up to ŷ's complementarity residual), so
+/// Clarabel's point may not beat it by more than that. Clarabel in turn must be close to
+/// optimal (interior point on a near-degenerate problem: `1e-3` relative).
+fn check_optimal(p: &Prob, dense: &QpSolution, clarabel: &QpSolution) {
+    let n = p.w.len();
+    let (fd, fc) = (objective(p, &dense.yhat), objective(p, &clarabel.yhat));
+    let mut bound = 1e-7 * (1.0 + fd.abs());
+    for i in 0..p.h.len() {
+        let row = &p.g[i * n..(i + 1) * n];
+        let viol_c = (dot(row, &clarabel.yhat) - p.h[i]).max(0.0);
+        let slack_d = (dot(row, &dense.yhat) - p.h[i]).abs();
+        bound += dense.lambda[i] * (viol_c + slack_d);
+    }
+    assert!(
+        fd <= fc + bound,
+        "dense Solved point is not optimal: f = {fd}, clarabel's feasible point f = {fc} \
+         (bound {bound})\n{p:?}\n{dense:?}\n{clarabel:?}"
+    );
+    assert!(
+        fc <= fd + 1e-3 * (1.0 + fd.abs()),
+        "clarabel's Solved point is far from optimal: {fc} vs the dense solver's {fd}\n{p:?}\n{dense:?}\n{clarabel:?}"
+    );
 }
 
 fn qp(u: &mut Unstructured<'_>) -> Result<()> {
@@ -216,17 +267,33 @@ fn qp(u: &mut Unstructured<'_>) -> Result<()> {
     if dense_ok {
         check_solution("dense", &p, &sol);
         if well {
-            check_kkt("dense", &p, &sol);
+            check_kkt("dense", &p, &sol, 1e-9);
         }
         // Solving again with the warmed-up solver gives the same answer.
         let mut again = QpSolution::new();
-        dense.solve(&view, &mut again).expect("the same problem solves again");
-        assert_eq!(again.yhat, sol.yhat, "dense solver depends on its previous call");
-        let grad: Vec<f64> = (0..p.w.len()).map(|_| finite_f64(u, 10.0)).collect::<Result<_>>()?;
+        dense
+            .solve(&view, &mut again)
+            .expect("the same problem solves again");
+        assert_eq!(
+            again.yhat, sol.yhat,
+            "dense solver depends on its previous call"
+        );
+        let grad: Vec<f64> = (0..p.w.len())
+            .map(|_| finite_f64(u, 10.0))
+            .collect::<Result<_>>()?;
         let mut out = QpGrad::new();
         if backward(&view, &sol, &grad, &mut out).is_ok() {
-            for v in out.dy.iter().chain(&out.dg).chain(&out.dh).chain(&out.dweights) {
-                assert!(v.is_finite(), "backward returned Ok with a non-finite gradient");
+            for v in out
+                .dy
+                .iter()
+                .chain(&out.dg)
+                .chain(&out.dh)
+                .chain(&out.dweights)
+            {
+                assert!(
+                    v.is_finite(),
+                    "backward returned Ok with a non-finite gradient"
+                );
             }
         }
     }
@@ -237,13 +304,9 @@ fn qp(u: &mut Unstructured<'_>) -> Result<()> {
         if clarabel.solve(&view, &mut csol).is_ok() {
             check_solution("clarabel", &p, &csol);
             if well {
-                check_kkt("clarabel", &p, &csol);
+                check_kkt("clarabel", &p, &csol, 1e-6);
                 if dense_ok && sol.status == QpStatus::Solved && csol.status == QpStatus::Solved {
-                    let (a, b) = (objective(&p, &sol.yhat), objective(&p, &csol.yhat));
-                    assert!(
-                        (a - b).abs() <= 1e-6 * (1.0 + a.abs().max(b.abs())),
-                        "dense objective {a} vs clarabel {b}\n{p:?}\n{sol:?}\n{csol:?}"
-                    );
+                    check_optimal(&p, &sol, &csol);
                 }
             }
         }
@@ -278,7 +341,11 @@ fn filter(u: &mut Unstructured<'_>) -> Result<()> {
     let bicycle = Bicycle {
         wheelbase: num(u, well, 1.0, 5.0)?,
     };
-    let k = if well { u.int_in_range(1..=3)? } else { u.int_in_range(0..=3)? };
+    let k = if well {
+        u.int_in_range(1..=3)?
+    } else {
+        u.int_in_range(0..=3)?
+    };
     let mut disks = Vec::with_capacity(k);
     for _ in 0..k {
         let mut o = Obstacle::new(
@@ -336,7 +403,10 @@ fn filter(u: &mut Unstructured<'_>) -> Result<()> {
     }
     let result = f.filter(&x, &uu, t, &y);
     if dcbf_fuzz::verbose() {
-        eprintln!("qp_layer filter: {:?}", result.as_ref().map(|_| f.solution.status));
+        eprintln!(
+            "qp_layer filter: {:?}",
+            result.as_ref().map(|_| f.solution.status)
+        );
     }
     if result.is_ok() {
         let sol = &f.solution;
@@ -374,7 +444,9 @@ fn filter(u: &mut Unstructured<'_>) -> Result<()> {
     // The row's gradients on the same point must not panic either.
     let (mut row, mut grad) = (DcbfRow::default(), DcbfRowGrad::default());
     for k in 0..f.rows.n_rows() {
-        let _ = f.rows.row_with_grad(k, &f.params, &x, &uu, t, &mut row, &mut grad);
+        let _ = f
+            .rows
+            .row_with_grad(k, &f.params, &x, &uu, t, &mut row, &mut grad);
     }
     Ok(())
 }
@@ -384,5 +456,9 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     let mut u = Unstructured::new(rest);
-    let _ = if mode % 2 == 0 { qp(&mut u) } else { filter(&mut u) };
+    let _ = if mode % 2 == 0 {
+        qp(&mut u)
+    } else {
+        filter(&mut u)
+    };
 });

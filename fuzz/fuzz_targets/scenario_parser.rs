@@ -85,7 +85,10 @@ fn check(cs: &CaseStudy, scenarios: &[Scenario]) {
                 .flat_map(|o| [o.x0, o.y0, o.vx, o.vy, o.length, o.width]),
         );
         for v in numbers {
-            assert!(v.is_finite(), "scenario {i}: non-finite number {v} in {s:?}");
+            assert!(
+                v.is_finite(),
+                "scenario {i}: non-finite number {v} in {s:?}"
+            );
         }
         assert!(st.x[3] >= 0.0, "scenario {i}: negative speed");
         assert!(

@@ -78,9 +78,22 @@ pub fn f64_in(u: &mut Unstructured<'_>, lo: f64, hi: f64) -> Result<f64> {
 pub fn json_number(u: &mut Unstructured<'_>, scale: f64) -> Result<String> {
     Ok(match u.int_in_range(0u8..=31)? {
         0 => (*u.choose(&[
-            "1e999", "-1e999", "1e-999", "NaN", "Infinity", "-0", "null", "\"1\"", "true",
-            "18446744073709551616", "-9223372036854775809", "1.7976931348623157e308",
-            "2.2250738585072014e-308", "4.9e-324", "[]", "{}",
+            "1e999",
+            "-1e999",
+            "1e-999",
+            "NaN",
+            "Infinity",
+            "-0",
+            "null",
+            "\"1\"",
+            "true",
+            "18446744073709551616",
+            "-9223372036854775809",
+            "1.7976931348623157e308",
+            "2.2250738585072014e-308",
+            "4.9e-324",
+            "[]",
+            "{}",
         ])?)
         .to_owned(),
         1..=3 => {
@@ -162,11 +175,7 @@ pub fn f64_bytes(values: &[f64]) -> Vec<u8> {
 
 /// Bytes of a safetensors file: `u64` header length, the JSON header, the data section.
 /// `header_len` overrides the length prefix; `trailer` is appended to the header text.
-pub fn safetensors_bytes(
-    tensors: &[RawTensor],
-    header_len: Option<u64>,
-    trailer: &str,
-) -> Vec<u8> {
+pub fn safetensors_bytes(tensors: &[RawTensor], header_len: Option<u64>, trailer: &str) -> Vec<u8> {
     let mut header = String::from("{");
     let mut data = Vec::new();
     for (i, t) in tensors.iter().enumerate() {

@@ -52,7 +52,10 @@ fn policy_output_that_overflows_f32_is_a_typed_error() {
     );
     policy.set_prefix(&[]).unwrap();
     let err = policy.forward_with_prefix(&[3.0e38]).unwrap_err();
-    assert!(matches!(err, PolicyError::NonFiniteOutput { .. }), "{err:?}");
+    assert!(
+        matches!(err, PolicyError::NonFiniteOutput { .. }),
+        "{err:?}"
+    );
     let out = policy.forward(&[1.0]).unwrap();
     assert!(out.y.iter().chain([&out.theta_p]).all(|v| v.is_finite()));
 }
@@ -76,7 +79,10 @@ fn filter_without_barriers_checks_u_and_the_bounds() {
     };
     assert_eq!(err, FilterError::Hocbf(expected));
     let err = f.filter(&x[..3], &[0.0, 0.0], 0.0, &y).unwrap_err();
-    assert!(matches!(err, FilterError::Hocbf(HocbfError::Dimension { what: "x", .. })));
+    assert!(matches!(
+        err,
+        FilterError::Hocbf(HocbfError::Dimension { what: "x", .. })
+    ));
     f.bounds.upper.pop();
     let err = f.filter(&x, &[0.0, 0.0], 0.0, &y).unwrap_err();
     assert!(matches!(err, FilterError::Bounds(_)), "{err:?}");
