@@ -6,7 +6,7 @@
 //! state, `b`, and the filter's QP status, slack and active rows at that state. Time per step is
 //! the caller's to measure (core has no clock).
 
-use crate::barrier::Barrier;
+use crate::barrier::{Barrier, DiskBarrier};
 use crate::closed_loop::{EpisodeError, Synthesized};
 use crate::config::CaseStudy;
 use crate::filter::DcbfFilter;
@@ -391,52 +391,72 @@ impl Simulation {
     /// active rows at each sampled state, with the period's observation).
     pub fn record(&mut self) -> Result<(), SimError> {
         let raw = std::mem::take(&mut self.raw);
-        let disks: Vec<_> = self
-            .obstacles
-            .iter()
-            .map(|o| self.cfg.case.disk(*o))
-            .collect();
-        let mut y = [0.0; 2];
+        let disks = self.disks();
         for (t, z) in &raw {
-            let (x, u) = z.split_at(4);
-            let b = disks
-                .iter()
-                .map(|d| d.b(x, t))
-                .fold(f64::INFINITY, f64::min);
-            let (mut relaxed, mut slack, mut active) = (false, 0.0, 0u32);
-            if self.cfg.controller == Controller::Dcbf {
-                self.reference.y(*t, x, u, &mut y);
-                if let Some(tp) = self.reference.theta_p() {
-                    self.filter.params.theta_p = tp;
-                }
-                self.filter
-                    .filter(x, u, *t, &y)
-                    .map_err(|error| SimError::Episode(EpisodeError::Filter { t: *t, error }))?;
-                let s = &self.filter.solution;
-                if let QpStatus::Relaxed { slack: sl } = s.status {
-                    relaxed = true;
-                    slack = sl;
-                }
-                active = s
-                    .active
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &a)| a)
-                    .fold(0, |m, (i, _)| m | (1u32 << i.min(31)));
-            }
-            let (ox, oy) = self.obstacles[0].centre_at(*t);
-            self.samples.push(Sample {
-                t: *t,
-                x: [x[0], x[1], x[2], x[3]],
-                u: [u[0], u[1]],
-                obstacle: [ox, oy],
-                b,
-                relaxed,
-                slack,
-                active,
-            });
+            let sample = self.audit(&disks, *t, z)?;
+            self.samples.push(sample);
         }
         Ok(())
+    }
+
+    /// The audit of the current state at the current time against the scene as it is now, with
+    /// the coming period's observation (cast now if it was not yet, as [`Self::sense`]): what
+    /// the filter answers right after a live change, before the next period runs. Changes
+    /// nothing that the trajectory depends on (the QP is solved from scratch at every call).
+    pub fn audit_now(&mut self) -> Result<Sample, SimError> {
+        self.sense()?;
+        let disks = self.disks();
+        let z: [f64; 6] = std::array::from_fn(|i| self.z[i]);
+        self.audit(&disks, self.time(), &z)
+    }
+
+    fn disks(&self) -> Vec<DiskBarrier> {
+        self.obstacles
+            .iter()
+            .map(|o| self.cfg.case.disk(*o))
+            .collect()
+    }
+
+    /// `b`, and for the dCBF the filter's status, slack and active rows, at `z` and `t`.
+    fn audit(&mut self, disks: &[DiskBarrier], t: f64, z: &[f64; 6]) -> Result<Sample, SimError> {
+        let mut y = [0.0; 2];
+        let (x, u) = z.split_at(4);
+        let b = disks
+            .iter()
+            .map(|d| d.b(x, &t))
+            .fold(f64::INFINITY, f64::min);
+        let (mut relaxed, mut slack, mut active) = (false, 0.0, 0u32);
+        if self.cfg.controller == Controller::Dcbf {
+            self.reference.y(t, x, u, &mut y);
+            if let Some(tp) = self.reference.theta_p() {
+                self.filter.params.theta_p = tp;
+            }
+            self.filter
+                .filter(x, u, t, &y)
+                .map_err(|error| SimError::Episode(EpisodeError::Filter { t, error }))?;
+            let s = &self.filter.solution;
+            if let QpStatus::Relaxed { slack: sl } = s.status {
+                relaxed = true;
+                slack = sl;
+            }
+            active = s
+                .active
+                .iter()
+                .enumerate()
+                .filter(|(_, &a)| a)
+                .fold(0, |m, (i, _)| m | (1u32 << i.min(31)));
+        }
+        let (ox, oy) = self.obstacles[0].centre_at(t);
+        Ok(Sample {
+            t,
+            x: [x[0], x[1], x[2], x[3]],
+            u: [u[0], u[1]],
+            obstacle: [ox, oy],
+            b,
+            relaxed,
+            slack,
+            active,
+        })
     }
 
     /// NMPC steps that fell back to the shifted previous plan.
@@ -471,6 +491,104 @@ impl Simulation {
         }
         Ok(())
     }
+
+    // Live changes, for an interactive caller (the browser demo). Each takes effect from the
+    // next period on: the samples already recorded keep the scene they were audited with.
+
+    /// The preceding vehicles (the scenario's first one first), as they move now.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// The LiDAR (its configuration and ray directions, e.g. for [`Lidar::endpoint`]).
+    pub fn lidar(&self) -> &Lidar {
+        &self.lidar
+    }
+
+    /// `min_k b_k(x, t)` over the disks of the current obstacles: the barrier of a state at a
+    /// time against the scene as it is now (after a [`Self::move_obstacle`] it differs from the
+    /// recorded samples' `b`).
+    pub fn barrier_at(&self, x: &[f64], t: f64) -> f64 {
+        self.obstacles
+            .iter()
+            .map(|o| self.cfg.case.disk(*o).b(x, &t))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Casts the LiDAR for the coming period now, if it has not been cast yet (otherwise
+    /// [`Self::advance`] does it). The scan and its noise draws are the same either way, so
+    /// calling this changes nothing but when [`Self::scan`] shows the new period's scan.
+    pub fn sense(&mut self) -> Result<(), SimError> {
+        if self.observed {
+            Ok(())
+        } else {
+            self.observe()
+        }
+    }
+
+    /// Moves obstacle `index` so that its centre is at `(x, y)` at time `t`, keeping its
+    /// velocity; its disk moves with it and the LiDAR is cast again at the current state.
+    pub fn move_obstacle(&mut self, index: usize, t: f64, x: f64, y: f64) -> Result<(), SimError> {
+        let o = self.obstacle_mut(index, &[("t", t), ("x", x), ("y", y)])?;
+        o.x0 = x - o.vx * t;
+        o.y0 = y - o.vy * t;
+        self.scene_changed()
+    }
+
+    /// Sets obstacle `index`'s speed along +x to `v` (m/s), keeping its centre at time `t`
+    /// where it is.
+    pub fn set_obstacle_speed(&mut self, index: usize, t: f64, v: f64) -> Result<(), SimError> {
+        let o = self.obstacle_mut(index, &[("t", t), ("v", v)])?;
+        let (cx, _) = o.centre_at(t);
+        o.vx = v;
+        o.x0 = cx - v * t;
+        self.scene_changed()
+    }
+
+    /// Sets the LiDAR noise level `q` (checked like [`LidarConfig::noise`]) and casts the LiDAR
+    /// again with it.
+    pub fn set_noise(&mut self, noise: f64) -> Result<(), SimError> {
+        let lidar = Lidar::new(LidarConfig {
+            noise,
+            ..self.cfg.lidar.clone()
+        })
+        .map_err(SimError::Lidar)?;
+        self.cfg.lidar.noise = noise;
+        self.lidar = lidar;
+        self.observe()
+    }
+
+    /// Integrates the coming periods with `method` instead.
+    pub fn set_method(&mut self, method: Method) -> Result<(), SimError> {
+        self.integrator =
+            Integrator::new(method).map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
+        self.cfg.method = method;
+        Ok(())
+    }
+
+    fn obstacle_mut(
+        &mut self,
+        index: usize,
+        values: &[(&str, f64)],
+    ) -> Result<&mut Obstacle, SimError> {
+        if let Some((name, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(SimError::Config(format!(
+                "{name} = {v} is not a finite number"
+            )));
+        }
+        let n = self.obstacles.len();
+        self.obstacles
+            .get_mut(index)
+            .ok_or_else(|| SimError::Config(format!("no obstacle {index} (there are {n})")))
+    }
+
+    /// The filter's disks follow the obstacles, and the observation is cast again.
+    fn scene_changed(&mut self) -> Result<(), SimError> {
+        for (disk, o) in self.filter.rows.disks.iter_mut().zip(&self.obstacles) {
+            disk.obstacle = *o;
+        }
+        self.observe()
+    }
 }
 
 fn rects_at(obstacles: &[Obstacle], t: f64) -> Vec<Rect> {
@@ -487,4 +605,159 @@ fn rects_at(obstacles: &[Obstacle], t: f64) -> Vec<Rect> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::integrator::Dopri5Options;
+    use crate::sampler::StartSampler;
+
+    fn sim(controller: Controller, noise: f64) -> Simulation {
+        let cs = CaseStudy::default();
+        let start = StartSampler::default().sample_many(&cs, 7, 1).remove(0);
+        Simulation::new(
+            SimConfig {
+                case: cs,
+                lidar: LidarConfig {
+                    noise,
+                    ..LidarConfig::default()
+                },
+                method: Method::SAFE_FIXED,
+                controller,
+            },
+            &Scenario::new(start, 7),
+            ReferenceSpec::Random,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn sensing_early_changes_nothing() {
+        let (mut a, mut b) = (sim(Controller::Dcbf, 0.4), sim(Controller::Dcbf, 0.4));
+        for _ in 0..5 {
+            a.step().unwrap();
+            b.step().unwrap();
+            b.sense().unwrap();
+            let early = b.scan().to_vec();
+            b.sense().unwrap();
+            assert_eq!(b.scan(), early.as_slice(), "a second call casts nothing");
+            assert_ne!(
+                a.scan(),
+                early.as_slice(),
+                "a still shows the last period's scan"
+            );
+            a.sense().unwrap();
+            assert_eq!(a.scan(), early.as_slice());
+        }
+        let mut c = sim(Controller::Dcbf, 0.4);
+        for _ in 0..6 {
+            c.step().unwrap();
+        }
+        b.step().unwrap();
+        assert_eq!(c.samples(), b.samples());
+        assert_eq!(c.scan(), b.scan());
+    }
+
+    #[test]
+    fn a_moved_obstacle_moves_its_disk_the_scan_and_the_samples() {
+        let mut s = sim(Controller::Dcbf, 0.0);
+        s.step().unwrap();
+        let (t, x) = (s.time(), s.state()[..4].to_vec());
+        let before = s.scan().to_vec();
+        // 8 m straight ahead of the ego: inside the disk.
+        let (c, sn) = (x[2].cos(), x[2].sin());
+        let (ox, oy) = (x[0] + 8.0 * c, x[1] + 8.0 * sn);
+        s.move_obstacle(0, t, ox, oy).unwrap();
+        assert_eq!(s.obstacles()[0].centre_at(t), (ox, oy));
+        let b = s.barrier_at(&x, t);
+        let want = (8.0 * c).powi(2) + (12.0 - 8.0 * sn).powi(2) - 15.5 * 15.5;
+        assert!((b - want).abs() < 1e-9, "{b} vs {want}");
+        assert!(b < 0.0);
+        assert_ne!(before, s.scan(), "the LiDAR sees the moved vehicle at once");
+        let rear = 8.0 - 2.5 / c;
+        assert!(
+            (s.scan()[0] - rear).abs() < 1e-9,
+            "ray 0 hits its rear at {rear} m"
+        );
+        // Inside the unsafe set the dCBF still answers (relaxed or not) and the loop goes on.
+        for _ in 0..5 {
+            s.step().unwrap();
+        }
+        let last = s.samples().last().unwrap();
+        assert!(last.b.is_finite() && last.x.iter().all(|v| v.is_finite()));
+        let (ox, oy) = s.obstacles()[0].centre_at(last.t);
+        assert_eq!(last.obstacle, [ox, oy]);
+        assert!(s.samples().iter().any(|q| q.b < 0.0));
+    }
+
+    #[test]
+    fn the_audit_now_changes_nothing_and_sees_a_drop_at_once() {
+        let (mut a, mut b) = (sim(Controller::Dcbf, 0.4), sim(Controller::Dcbf, 0.4));
+        for _ in 0..4 {
+            a.step().unwrap();
+            b.step().unwrap();
+            let now = b.audit_now().unwrap();
+            assert_eq!((now.t, now.x.to_vec()), (b.time(), b.state()[..4].to_vec()));
+            b.audit_now().unwrap();
+        }
+        a.step().unwrap();
+        b.step().unwrap();
+        assert_eq!(a.samples(), b.samples());
+        let (t, x) = (b.time(), b.state()[..4].to_vec());
+        b.move_obstacle(0, t, x[0] + 6.0, x[1]).unwrap();
+        let now = b.audit_now().unwrap();
+        assert!(now.b < 0.0 && now.b == b.barrier_at(&x, t));
+        assert_eq!(now.obstacle, [x[0] + 6.0, x[1]]);
+    }
+
+    #[test]
+    fn a_new_speed_keeps_the_centre() {
+        let mut s = sim(Controller::NeuralOde, 0.0);
+        s.step().unwrap();
+        let t = s.time();
+        let c = s.obstacles()[0].centre_at(t);
+        s.set_obstacle_speed(0, t, 3.0).unwrap();
+        assert_eq!(s.obstacles()[0].centre_at(t), c);
+        assert_eq!(s.obstacles()[0].vx, 3.0);
+        s.step().unwrap();
+        let (x1, _) = s.obstacles()[0].centre_at(s.time());
+        assert!((x1 - c.0 - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_live_changes_are_errors_and_change_nothing() {
+        let mut s = sim(Controller::Dcbf, 0.1);
+        let o = s.obstacles().to_vec();
+        let scan = s.scan().to_vec();
+        assert!(s.move_obstacle(0, 0.0, f64::NAN, 0.0).is_err());
+        assert!(s.move_obstacle(0, f64::INFINITY, 0.0, 0.0).is_err());
+        assert!(s.move_obstacle(1, 0.0, 0.0, 0.0).is_err());
+        assert!(s.set_obstacle_speed(0, 0.0, f64::NEG_INFINITY).is_err());
+        assert!(s.set_noise(1.5).is_err());
+        assert!(s.set_noise(f64::NAN).is_err());
+        assert!(s.set_method(Method::Rk4 { substeps: 0 }).is_err());
+        assert_eq!(s.obstacles(), o.as_slice());
+        assert_eq!(s.scan(), scan.as_slice());
+        assert_eq!(s.lidar().config().noise, 0.1);
+        assert_eq!(s.cfg.method, Method::SAFE_FIXED);
+        s.step().unwrap();
+    }
+
+    #[test]
+    fn noise_and_method_change_live() {
+        let mut s = sim(Controller::Dcbf, 0.0);
+        let clean = s.scan().to_vec();
+        s.set_noise(0.4).unwrap();
+        assert_eq!(s.lidar().config().noise, 0.4);
+        assert!(s.scan().iter().zip(&clean).all(|(n, c)| n <= c));
+        assert_ne!(s.scan(), clean.as_slice());
+        s.set_method(Method::Dopri5(Dopri5Options::default()))
+            .unwrap();
+        s.step().unwrap();
+        s.set_noise(0.0).unwrap();
+        s.set_method(Method::SAFE_FIXED).unwrap();
+        s.step().unwrap();
+        assert_eq!(s.samples().len(), 21);
+    }
 }
