@@ -1,71 +1,27 @@
 //! dcbf-web: JavaScript bindings of dcbf-core. A façade with no logic: every number is checked
 //! and computed in `dcbf-core`; errors come back as `JsError`s, never as panics.
+//!
+//! - [`Models`]: the two trained policies (neural ODE and dCBF) read from their file bytes.
+//! - [`Simulation`]: the live demo's scene — two ego cars from the same start, one driven by the
+//!   neural ODE and one by the dCBF model (and optionally the NMPC expert as a ghost) — stepped
+//!   by wall-clock time, with the preceding vehicle, the noise and the solver changed live.
+//! - [`SafetyFilter`]: the dCBF filter alone.
+//! - [`time_control_periods`]: the in-browser time of one control period, for the benchmark.
 
-use dcbf_core::filter::DcbfFilter;
-use dcbf_core::hocbf::BicycleDisk;
-use dcbf_core::prelude::{CaseStudy, QpStatus};
+mod args;
+mod clock;
+mod filter;
+mod models;
+mod simulation;
+
+pub use filter::SafetyFilter;
+pub use models::Models;
+pub use simulation::{time_control_periods, Simulation, CAR_DCBF, CAR_NMPC, CAR_NODE};
+
 use wasm_bindgen::prelude::*;
 
 /// Installs the panic hook so that a bug shows a readable message in the console.
 #[wasm_bindgen(start)]
 pub fn start() {
     console_error_panic_hook::set_once();
-}
-
-/// The case study's dCBF safety filter for one preceding vehicle.
-#[wasm_bindgen]
-#[derive(Debug)]
-pub struct SafetyFilter {
-    inner: DcbfFilter<BicycleDisk>,
-}
-
-#[wasm_bindgen]
-impl SafetyFilter {
-    /// A filter around a preceding vehicle at `(x, y)` at `t = 0` moving at `speed` along +x,
-    /// with the case study's gains and bounds, and `thetaP` as the dCBF gain.
-    #[wasm_bindgen(constructor)]
-    pub fn new(x: f64, y: f64, speed: f64, theta_p: f64) -> Result<SafetyFilter, JsError> {
-        if ![x, y, speed].iter().all(|v| v.is_finite()) {
-            return Err(JsError::new(
-                "obstacle position and speed must be finite numbers",
-            ));
-        }
-        let cs = CaseStudy {
-            theta_p,
-            ..CaseStudy::default()
-        };
-        cs.validate().map_err(|e| JsError::new(&e.to_string()))?;
-        let disk = cs.disk(cs.obstacle(x, y, speed));
-        Ok(Self {
-            inner: DcbfFilter::new(
-                BicycleDisk::new(cs.bicycle(), vec![disk]),
-                cs.bounds(),
-                cs.params(),
-            ),
-        })
-    }
-
-    /// The filtered control rate `u̇*` for the ego state `x = (px, py, θ, v)`, controls
-    /// `u = (δ, a)`, time `t` and reference `y`; returns `[δ̇, ȧ, slack]` (slack 0 when the QP
-    /// was feasible).
-    pub fn filter(&mut self, x: &[f64], u: &[f64], t: f64, y: &[f64]) -> Result<Vec<f64>, JsError> {
-        self.inner
-            .filter(x, u, t, y)
-            .map_err(|e| JsError::new(&e.to_string()))?;
-        let s = &self.inner.solution;
-        let slack = match s.status {
-            QpStatus::Solved => 0.0,
-            QpStatus::Relaxed { slack } => slack,
-        };
-        Ok(vec![s.yhat[0], s.yhat[1], slack])
-    }
-
-    /// `ψ0 = b`, `ψ1`, `ψ2` of the last call.
-    pub fn psi(&self) -> Vec<f64> {
-        self.inner
-            .last_rows
-            .first()
-            .map(|r| r.psi.clone())
-            .unwrap_or_default()
-    }
 }

@@ -1,7 +1,31 @@
-//! The bindings under wasm32 in Node (and natively): construction, filtering, bad input.
+//! The bindings under wasm32 in Node (and natively where no error crosses): construction from the
+//! shipped models, stepping, live changes, bad input, an obstacle dropped inside the unsafe set.
+//!
+//! A `JsError` can only be built inside JavaScript, so the tests of bad input run under wasm32
+//! only.
 
-use dcbf_web::SafetyFilter;
+use dcbf_web::{Models, SafetyFilter, Simulation, CAR_DCBF, CAR_NODE};
 use wasm_bindgen_test::wasm_bindgen_test;
+
+const NODE_JSON: &[u8] = include_bytes!("../../www/models/node/model.json");
+const NODE_WEIGHTS: &[u8] = include_bytes!("../../www/models/node/model.safetensors");
+const DCBF_JSON: &[u8] = include_bytes!("../../www/models/dcbf/model.json");
+const DCBF_WEIGHTS: &[u8] = include_bytes!("../../www/models/dcbf/model.safetensors");
+
+/// The project's tolerance on `b`, m² (DESIGN.md §3).
+const SAFE: f64 = -1e-3;
+
+fn models() -> Models {
+    Models::new(NODE_JSON, NODE_WEIGHTS, DCBF_JSON, DCBF_WEIGHTS)
+        .unwrap_or_else(|_| panic!("the shipped models load"))
+}
+
+fn run_for(sim: &mut Simulation, seconds: f64) {
+    let end = sim.time() + seconds;
+    while sim.time() < end - 1e-9 {
+        assert!(sim.step(0.25).ok().unwrap() > 0);
+    }
+}
 
 #[wasm_bindgen_test(unsupported = test)]
 fn filters_and_reports_the_chain() {
@@ -19,27 +43,234 @@ fn filters_and_reports_the_chain() {
     assert!(psi[0] > 0.0);
 }
 
+/// The page's story at the paper's 40 % noise: from the same start the dCBF car stays safe and
+/// the neural ODE's minimum `b` is lower (with the shipped models it enters the disk).
+#[wasm_bindgen_test(unsupported = test)]
+fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
+    let models = models();
+    for (seed, solver) in [(1.0, "dopri5"), (2.0, "fixed")] {
+        let mut sim = Simulation::new(&models, seed).ok().unwrap();
+        sim.set_noise(0.4).ok().unwrap();
+        sim.set_solver(solver).ok().unwrap();
+        sim.set_speed(20.0).ok().unwrap();
+        assert_eq!((sim.car_count(), sim.rays(), sim.time()), (2, 100, 0.0));
+        run_for(&mut sim, 10.0);
+        assert!((sim.time() - 10.0).abs() < 1e-9);
+        assert!(sim.sim_time() - sim.time() < 0.1 + 1e-9);
+        let min_b = sim.min_barriers();
+        assert!(min_b[CAR_DCBF] >= SAFE, "{solver}: dCBF min b {}", min_b[1]);
+        assert!(min_b[CAR_NODE] < min_b[CAR_DCBF], "{solver}: {min_b:?}");
+        assert!(min_b[CAR_NODE] < 0.0, "{solver}: {min_b:?}");
+        // Every reading has its documented shape and finite values.
+        for (v, len) in [
+            (sim.poses(), 8),
+            (sim.controls(), 4),
+            (sim.barriers(), 2),
+            (sim.qp(), 8),
+            (sim.obstacle(), 5),
+            (sim.disk(), 3),
+            (sim.scan(1.0).ok().unwrap(), 100),
+            (sim.ray_ends(0.0).ok().unwrap(), 200),
+        ] {
+            assert_eq!(v.len(), len);
+            assert!(v.iter().all(|x| x.is_finite()), "{v:?}");
+        }
+        let u = sim.controls();
+        let bounds = sim.bounds();
+        assert!(u[2].abs() <= bounds[0] + 1e-9 && u[3].abs() <= bounds[1] + 1e-9);
+        let history = sim.history(1.0, 2.0).ok().unwrap();
+        assert_eq!(
+            history.len(),
+            201 * 5,
+            "2 s of 0.01 s samples, 5 numbers each"
+        );
+        assert_eq!(sim.step_times(1.0).ok().unwrap().len(), 100);
+        assert!(sim.car_error(0.0).ok().unwrap().is_none());
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn the_same_seed_gives_the_same_round_and_noise_changes_the_lidar() {
+    let models = models();
+    let round = |noise: f64| {
+        let mut sim = Simulation::new(&models, 5.0).ok().unwrap();
+        sim.set_noise(noise).ok().unwrap();
+        sim.set_speed(5.0).ok().unwrap();
+        run_for(&mut sim, 3.0);
+        (sim.poses(), sim.scan(0.0).ok().unwrap())
+    };
+    assert_eq!(round(0.4), round(0.4));
+    let (clean, noisy) = (round(0.0).1, round(0.4).1);
+    assert_ne!(clean, noisy);
+    // The toggle itself casts the LiDAR again at once (also while paused).
+    let mut sim = Simulation::new(&models, 5.0).ok().unwrap();
+    let before = sim.scan(1.0).ok().unwrap();
+    sim.set_noise(0.6).ok().unwrap();
+    assert_ne!(before, sim.scan(1.0).ok().unwrap());
+    sim.set_noise(0.0).ok().unwrap();
+    assert_eq!(before, sim.scan(1.0).ok().unwrap());
+}
+
+/// Dropping the preceding vehicle right in front of the cars puts them inside the disk: the
+/// page sees `b < 0` at once, the dCBF answers (relaxed or not), nothing panics, and the round
+/// goes on; a new seed starts a clean round.
+#[wasm_bindgen_test(unsupported = test)]
+fn an_obstacle_dropped_inside_the_unsafe_set_is_handled() {
+    let models = models();
+    let mut sim = Simulation::new(&models, 3.0).ok().unwrap();
+    sim.set_speed(5.0).ok().unwrap();
+    run_for(&mut sim, 1.0);
+    let p = sim.poses();
+    sim.set_obstacle(p[4] + 8.0, p[5]).ok().unwrap();
+    let o = sim.obstacle();
+    assert!((o[0] - p[4] - 8.0).abs() < 1e-9 && (o[1] - p[5]).abs() < 1e-9);
+    let b = sim.barriers();
+    assert!(b[CAR_DCBF] < 0.0, "the dCBF car is inside the disk: {b:?}");
+    let scan = sim.scan(1.0).ok().unwrap();
+    assert!(
+        scan.iter().any(|&d| d < 8.0),
+        "the LiDAR sees the drop at once"
+    );
+    // The dCBF's answer to the new scene, before the next period: its status is shown at once.
+    let qp = sim.qp();
+    eprintln!("qp after the drop: {qp:?}");
+    assert!(qp[4] == 0.0 || qp[4] == 1.0, "{qp:?}");
+    run_for(&mut sim, 2.0);
+    assert!(sim.min_barriers()[CAR_DCBF] < 0.0);
+    assert!(sim.poses().iter().all(|v| v.is_finite()));
+    assert!(sim.car_error(1.0).ok().unwrap().is_none());
+    let qp = sim.qp();
+    eprintln!("qp 2 s after the drop: {qp:?}, b {:?}", sim.barriers());
+    assert!(qp.iter().all(|v| v.is_finite()) && qp[4 + 1] >= 0.0);
+    sim.set_obstacle_speed(0.0).ok().unwrap();
+    run_for(&mut sim, 1.0);
+    sim.reset(4.0).ok().unwrap();
+    assert_eq!((sim.time(), sim.seed()), (0.0, 4.0));
+    assert!(sim.min_barriers().iter().all(|&b| b > 0.0));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn the_ghost_runs_the_nmpc_expert_and_the_benchmark_times_periods() {
+    let models = models();
+    let mut sim = Simulation::new(&models, 6.0).ok().unwrap();
+    sim.set_ghost(true).ok().unwrap();
+    assert_eq!(sim.car_count(), 3);
+    sim.set_speed(5.0).ok().unwrap();
+    run_for(&mut sim, 1.0);
+    assert!(sim.min_barriers()[2] > 0.0);
+    sim.set_ghost(false).ok().unwrap();
+    assert_eq!((sim.car_count(), sim.time()), (2, 0.0));
+    let times = dcbf_web::time_control_periods(&models, "dcbf", "dopri5", 0.4, 1.0, 20.0)
+        .ok()
+        .unwrap();
+    assert_eq!(times.len(), 20);
+    assert!(times.iter().all(|t| t.is_finite() && *t >= 0.0));
+}
+
 #[cfg(target_arch = "wasm32")]
-#[wasm_bindgen_test]
-fn bad_input_is_a_js_error_and_the_filter_stays_usable() {
-    let mut f = SafetyFilter::new(0.0, 0.0, 10.0, 2.0).ok().unwrap();
-    assert!(f
-        .filter(&[-30.0, f64::NAN, 0.0, 20.0], &[0.0, 0.0], 0.0, &[0.0, 0.0])
-        .is_err());
-    assert!(f
-        .filter(&[-30.0, 0.0, 0.0], &[0.0, 0.0], 0.0, &[0.0, 0.0])
-        .is_err());
-    assert!(f
-        .filter(
-            &[-30.0, 0.0, 0.0, 20.0],
-            &[0.0, 0.0],
-            0.0,
-            &[f64::INFINITY, 0.0]
-        )
-        .is_err());
-    assert!(SafetyFilter::new(f64::NAN, 0.0, 10.0, 2.0).is_err());
-    assert!(SafetyFilter::new(0.0, 0.0, 10.0, -1.0).is_err());
-    assert!(f
-        .filter(&[-30.0, 0.0, 0.0, 20.0], &[0.0, 0.0], 0.0, &[0.0, 0.0])
-        .is_ok());
+mod bad_input {
+    use super::*;
+    use wasm_bindgen::JsValue;
+
+    /// The message of a `JsError`.
+    fn message<T>(r: Result<T, wasm_bindgen::JsError>) -> String {
+        match r {
+            Ok(_) => panic!("expected an error"),
+            Err(e) => format!("{:?}", JsValue::from(e)),
+        }
+    }
+
+    #[wasm_bindgen_test]
+    fn bad_model_files_are_js_errors_that_say_why() {
+        let truncated = &DCBF_WEIGHTS[..DCBF_WEIGHTS.len() / 2];
+        let m = message(Models::new(NODE_JSON, NODE_WEIGHTS, DCBF_JSON, truncated));
+        assert!(m.contains("dCBF model"), "{m}");
+        let m = message(Models::new(
+            b"{not json",
+            NODE_WEIGHTS,
+            DCBF_JSON,
+            DCBF_WEIGHTS,
+        ));
+        assert!(m.contains("neural ODE model"), "{m}");
+        let m = message(Models::new(
+            DCBF_JSON,
+            DCBF_WEIGHTS,
+            DCBF_JSON,
+            DCBF_WEIGHTS,
+        ));
+        assert!(m.contains("expected Node"), "{m}");
+        let m = message(Models::new(
+            NODE_JSON,
+            NODE_WEIGHTS,
+            DCBF_JSON,
+            NODE_WEIGHTS,
+        ));
+        assert!(m.contains("dCBF model"), "{m}");
+        let m = message(Simulation::from_scenario(&models(), b"{\"scenarios\": []}"));
+        assert!(m.contains("no scenario"), "{m}");
+    }
+
+    #[wasm_bindgen_test]
+    fn non_finite_and_out_of_range_arguments_are_js_errors_and_change_nothing() {
+        let models = models();
+        let mut sim = Simulation::new(&models, 1.0).ok().unwrap();
+        sim.step(0.3).ok().unwrap();
+        let (poses, obstacle, scan) = (sim.poses(), sim.obstacle(), sim.scan(0.0).ok().unwrap());
+        for m in [
+            message(sim.step(f64::NAN)),
+            message(sim.step(-1.0)),
+            message(sim.set_obstacle(f64::NAN, 0.0)),
+            message(sim.set_obstacle(0.0, f64::INFINITY)),
+            message(sim.set_obstacle_speed(f64::NAN)),
+            message(sim.set_obstacle_speed(-3.0)),
+            message(sim.set_noise(f64::NAN)),
+            message(sim.set_noise(0.61 + 1.0)),
+            message(sim.set_speed(0.0)),
+            message(sim.set_speed(f64::INFINITY)),
+            message(sim.set_solver("euler")),
+            message(sim.reset(f64::NAN)),
+            message(sim.reset(-1.0)),
+            message(sim.reset(1.5)),
+            message(sim.scan(2.0)),
+            message(sim.scan(f64::NAN)),
+            message(sim.history(0.0, f64::NAN)),
+            message(Simulation::new(&models, f64::INFINITY)),
+            message(dcbf_web::time_control_periods(
+                &models, "dcbf", "dopri5", 0.4, 1.0, 0.0,
+            )),
+            message(dcbf_web::time_control_periods(
+                &models, "nmpc", "dopri5", 0.4, 1.0, 10.0,
+            )),
+        ] {
+            assert!(m.contains("must be"), "{m}");
+        }
+        assert_eq!(sim.poses(), poses);
+        assert_eq!(sim.obstacle(), obstacle);
+        assert_eq!(sim.scan(0.0).ok().unwrap(), scan);
+        assert!(sim.step(0.1).ok().unwrap() <= 1);
+    }
+
+    #[wasm_bindgen_test]
+    fn bad_filter_input_is_a_js_error_and_the_filter_stays_usable() {
+        let mut f = SafetyFilter::new(0.0, 0.0, 10.0, 2.0).ok().unwrap();
+        assert!(f
+            .filter(&[-30.0, f64::NAN, 0.0, 20.0], &[0.0, 0.0], 0.0, &[0.0, 0.0])
+            .is_err());
+        assert!(f
+            .filter(&[-30.0, 0.0, 0.0], &[0.0, 0.0], 0.0, &[0.0, 0.0])
+            .is_err());
+        assert!(f
+            .filter(
+                &[-30.0, 0.0, 0.0, 20.0],
+                &[0.0, 0.0],
+                0.0,
+                &[f64::INFINITY, 0.0]
+            )
+            .is_err());
+        assert!(SafetyFilter::new(f64::NAN, 0.0, 10.0, 2.0).is_err());
+        assert!(SafetyFilter::new(0.0, 0.0, 10.0, -1.0).is_err());
+        assert!(f
+            .filter(&[-30.0, 0.0, 0.0, 20.0], &[0.0, 0.0], 0.0, &[0.0, 0.0])
+            .is_ok());
+    }
 }

@@ -1,0 +1,611 @@
+//! `Simulation`: the live demo's scene over `dcbf-core`'s simulator.
+//!
+//! Two ego cars start from the same state: car [`CAR_NODE`] is driven by the plain neural ODE
+//! (`u̇ = y`), car [`CAR_DCBF`] by the dCBF model (`u̇ = BarrierNet(x, u, y)`); with the ghost on,
+//! car [`CAR_NMPC`] is driven by the NMPC expert. Each car is its own `dcbf_core` simulation of
+//! the same scenario (the same seed, so the same noise stream); the preceding vehicle, the noise
+//! and the solver are changed on all of them at once.
+//!
+//! Time: the simulation runs whole 0.1 s control periods, ahead of a *display time* that
+//! [`Simulation::step`] moves by the wall-clock time times the speed; every reading is the
+//! recorded 0.01 s sample at the display time, so the page moves smoothly at any frame rate.
+
+use crate::args::{count, in_range, index, js, seed};
+use crate::clock::now_ms;
+use crate::models::Models;
+use dcbf_core::config::CaseStudy;
+use dcbf_core::integrator::{Dopri5Options, Method};
+use dcbf_core::lidar::LidarConfig;
+use dcbf_core::metrics::Sample;
+use dcbf_core::nmpc::NmpcConfig;
+use dcbf_core::policy::Policy;
+use dcbf_core::sampler::StartSampler;
+use dcbf_core::scenario::{parse_scenarios, Scenario};
+use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation as CoreSim};
+use std::collections::VecDeque;
+use wasm_bindgen::prelude::*;
+
+/// Index of the neural-ODE car.
+pub const CAR_NODE: usize = 0;
+/// Index of the dCBF car.
+pub const CAR_DCBF: usize = 1;
+/// Index of the NMPC ghost (present when the ghost is on).
+pub const CAR_NMPC: usize = 2;
+
+/// Periods of one round: 30 s, then the page starts a new one.
+const ROUND_PERIODS: usize = 300;
+/// Wall-clock time one [`Simulation::step`] call takes into account at most, s (a tab that was
+/// in the background does not make the page catch up for seconds).
+const MAX_WALL_STEP: f64 = 0.25;
+/// Control periods one [`Simulation::step`] call runs at most.
+const MAX_PERIODS_PER_CALL: usize = 20;
+/// Control-period times kept per car, for the plot and the statistics.
+const STEP_TIMES_KEPT: usize = 1200;
+/// Largest speed-up of simulated time over wall-clock time.
+const MAX_SPEED: f64 = 20.0;
+/// Largest preceding-vehicle speed the page may set, m/s.
+const MAX_OBSTACLE_SPEED: f64 = 40.0;
+/// Largest |coordinate| of a dragged preceding vehicle, m.
+const MAX_COORDINATE: f64 = 1e6;
+
+/// The two solvers the page offers: adaptive Dormand–Prince 5(4) and the fixed-step mode that
+/// keeps the filtered bicycle safe at every sample.
+fn method(name: &str) -> Result<Method, JsError> {
+    match name {
+        "dopri5" => Ok(Method::Dopri5(Dopri5Options::default())),
+        "fixed" => Ok(Method::SAFE_FIXED),
+        other => Err(js(format!(
+            "solver = {other:?}: must be \"dopri5\" or \"fixed\""
+        ))),
+    }
+}
+
+/// One ego car: its simulation and what the page reads of it.
+#[derive(Debug)]
+struct Car {
+    sim: CoreSim,
+    /// The LiDAR scan held over the last period run (the one that contains the display time).
+    held: Vec<f64>,
+    /// Time of each of the last control periods (the LiDAR cast and the integration), ms.
+    step_ms: VecDeque<f64>,
+    /// Smallest recorded `b` since the round started.
+    min_b: f64,
+    /// Recorded samples whose QP was relaxed, and the largest slack.
+    relaxed: usize,
+    max_slack: f64,
+    /// The filter's answer at the current state right after a live change (a drop), until the
+    /// next period runs.
+    live: Option<Sample>,
+    /// Why the car stopped, if it did (the others go on).
+    error: Option<String>,
+}
+
+impl Car {
+    fn new(
+        controller: Controller,
+        reference: ReferenceSpec,
+        scene: &Scene,
+    ) -> Result<Self, JsError> {
+        let cfg = SimConfig {
+            case: scene.case.clone(),
+            lidar: LidarConfig {
+                noise: scene.noise,
+                ..LidarConfig::default()
+            },
+            method: scene.method,
+            controller,
+        };
+        let sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
+        let mut car = Self {
+            held: sim.scan().to_vec(),
+            sim,
+            step_ms: VecDeque::with_capacity(STEP_TIMES_KEPT),
+            min_b: f64::INFINITY,
+            relaxed: 0,
+            max_slack: 0.0,
+            live: None,
+            error: None,
+        };
+        car.account(0);
+        Ok(car)
+    }
+
+    /// Runs one control period, timing the control work; a failure stops this car only.
+    fn period(&mut self) {
+        if self.error.is_some() || self.sim.done() {
+            return;
+        }
+        let seen = self.sim.samples().len();
+        self.live = None;
+        let t0 = now_ms();
+        let work = self.sim.sense().and_then(|()| {
+            self.held.copy_from_slice(self.sim.scan());
+            self.sim.advance()
+        });
+        let elapsed = now_ms() - t0;
+        match work.and_then(|()| self.sim.record()) {
+            Ok(()) => {
+                if self.step_ms.len() == STEP_TIMES_KEPT {
+                    self.step_ms.pop_front();
+                }
+                self.step_ms.push_back(elapsed);
+                self.account(seen);
+            }
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+
+    /// Folds the samples from `from` on into the round's minimum `b` and relaxation counts.
+    fn account(&mut self, from: usize) {
+        for s in &self.sim.samples()[from..] {
+            self.min_b = self.min_b.min(s.b);
+            if s.relaxed {
+                self.relaxed += 1;
+                self.max_slack = self.max_slack.max(s.slack);
+            }
+        }
+    }
+
+    /// The recorded sample at time `t` (the last one at or before it).
+    fn sample_at(&self, t: f64) -> &Sample {
+        let samples = self.sim.samples();
+        let i = samples.partition_point(|s| s.t <= t + 1e-9);
+        &samples[i.saturating_sub(1)]
+    }
+
+    /// After a live change: the new scan is shown, and the filter's answer to the new scene.
+    fn changed(&mut self) {
+        self.held.copy_from_slice(self.sim.scan());
+        match self.sim.audit_now() {
+            Ok(s) => self.live = Some(s),
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+
+    /// The QP status shown: the answer to a live change, else the sample at time `t`.
+    fn qp_at(&self, t: f64) -> &Sample {
+        self.live.as_ref().unwrap_or_else(|| self.sample_at(t))
+    }
+}
+
+/// What every car shares.
+#[derive(Clone, Debug)]
+struct Scene {
+    case: CaseStudy,
+    scenario: Scenario,
+    noise: f64,
+    method: Method,
+}
+
+/// The live demo: the neural-ODE car, the dCBF car and optionally the NMPC ghost, around one
+/// preceding vehicle.
+#[wasm_bindgen]
+#[derive(Debug)]
+pub struct Simulation {
+    models: Models,
+    scene: Scene,
+    solver: String,
+    speed: f64,
+    ghost: bool,
+    cars: Vec<Car>,
+    periods: usize,
+    display: f64,
+}
+
+impl Simulation {
+    fn build(models: &Models, scenario: Scenario, ghost: bool) -> Result<Self, JsError> {
+        let case = CaseStudy {
+            periods: ROUND_PERIODS,
+            ..CaseStudy::default()
+        };
+        let scene = Scene {
+            case,
+            scenario,
+            noise: 0.0,
+            method: Method::Dopri5(Dopri5Options::default()),
+        };
+        let mut sim = Self {
+            models: models.clone(),
+            scene,
+            solver: "dopri5".into(),
+            speed: 1.0,
+            ghost,
+            cars: Vec::new(),
+            periods: 0,
+            display: 0.0,
+        };
+        sim.rebuild()?;
+        Ok(sim)
+    }
+
+    /// New cars at the start of the current scenario.
+    fn rebuild(&mut self) -> Result<(), JsError> {
+        let policy = |p: &Policy| ReferenceSpec::Policy(Box::new(p.clone()));
+        let mut cars = vec![
+            Car::new(
+                Controller::NeuralOde,
+                policy(&self.models.node),
+                &self.scene,
+            )?,
+            Car::new(Controller::Dcbf, policy(&self.models.dcbf), &self.scene)?,
+        ];
+        if self.ghost {
+            cars.push(Car::new(
+                Controller::Nmpc(NmpcConfig::default()),
+                ReferenceSpec::Zero,
+                &self.scene,
+            )?);
+        }
+        self.cars = cars;
+        self.periods = 0;
+        self.display = 0.0;
+        Ok(())
+    }
+
+    fn sampled(case: &CaseStudy, seed: u64) -> Result<Scenario, JsError> {
+        let mut rng = dcbf_core::rng::SimRng::new(seed);
+        let start = StartSampler::default()
+            .sample(case, &mut rng)
+            .ok_or_else(|| js(format!("no safe start found for seed {seed}")))?;
+        Ok(Scenario::new(start, seed))
+    }
+
+    /// Car `car` (0 neural ODE, 1 dCBF, 2 NMPC ghost when on).
+    fn car(&self, car: f64) -> Result<&Car, JsError> {
+        Ok(&self.cars[index("car", car, self.cars.len())?])
+    }
+
+    /// Applies a live change to every car and shows the new scan.
+    fn each(
+        &mut self,
+        mut change: impl FnMut(&mut CoreSim) -> Result<(), dcbf_core::simulator::SimError>,
+    ) -> Result<(), JsError> {
+        for car in &mut self.cars {
+            change(&mut car.sim).map_err(js)?;
+            car.changed();
+        }
+        Ok(())
+    }
+
+    fn per_car(&self, f: impl Fn(&Car) -> Vec<f64>) -> Vec<f64> {
+        self.cars.iter().flat_map(f).collect()
+    }
+}
+
+#[wasm_bindgen]
+impl Simulation {
+    /// A round from a start drawn by the case study's sampler with `seed` (which also seeds the
+    /// LiDAR noise).
+    #[wasm_bindgen(constructor)]
+    pub fn new(models: &Models, seed_value: f64) -> Result<Simulation, JsError> {
+        let s = seed(seed_value)?;
+        let scenario = Self::sampled(&CaseStudy::default(), s)?;
+        Self::build(models, scenario, false)
+    }
+
+    /// A round from the first entry of a scenario file (DESIGN.md §5), checked by core.
+    #[wasm_bindgen(js_name = fromScenario)]
+    pub fn from_scenario(models: &Models, scenario_json: &[u8]) -> Result<Simulation, JsError> {
+        let scenario = parse_scenarios(scenario_json, &CaseStudy::default())
+            .map_err(js)?
+            .remove(0);
+        Self::build(models, scenario, false)
+    }
+
+    /// A new round from a start drawn with `seed`; noise, solver, speed and ghost are kept.
+    pub fn reset(&mut self, seed_value: f64) -> Result<(), JsError> {
+        let s = seed(seed_value)?;
+        self.scene.scenario = Self::sampled(&self.scene.case, s)?;
+        self.rebuild()
+    }
+
+    /// The current round again from its start (same seed).
+    pub fn restart(&mut self) -> Result<(), JsError> {
+        self.rebuild()
+    }
+
+    /// Moves simulated time on by `dt_wall` seconds of wall-clock time times the speed (at
+    /// most 0.25 s of wall time per call), running the control periods that takes. Returns the
+    /// number of periods run (0 when paused at the end of the round).
+    pub fn step(&mut self, dt_wall: f64) -> Result<u32, JsError> {
+        let dt = in_range("dtWall", dt_wall, 0.0, f64::MAX)?.min(MAX_WALL_STEP) * self.speed;
+        let end = self.scene.case.periods as f64 * self.scene.case.dt;
+        self.display = (self.display + dt).min(end);
+        let mut n = 0;
+        while self.sim_time() < self.display - 1e-9 && n < MAX_PERIODS_PER_CALL {
+            for car in &mut self.cars {
+                car.period();
+            }
+            self.periods += 1;
+            n += 1;
+        }
+        self.display = self.display.min(self.sim_time());
+        Ok(n as u32)
+    }
+
+    /// Moves the preceding vehicle so that its centre is at `(x, y)` (m) at the display time,
+    /// for every car; it keeps its speed. Inside a car's unsafe set (`b < 0`) the move is
+    /// accepted: the dCBF then answers with its relaxed QP and the page shows it.
+    #[wasm_bindgen(js_name = setObstacle)]
+    pub fn set_obstacle(&mut self, x: f64, y: f64) -> Result<(), JsError> {
+        let x = in_range("x", x, -MAX_COORDINATE, MAX_COORDINATE)?;
+        let y = in_range("y", y, -MAX_COORDINATE, MAX_COORDINATE)?;
+        let t = self.display;
+        self.each(|s| s.move_obstacle(0, t, x, y))
+    }
+
+    /// Sets the preceding vehicle's speed along +x, m/s in `[0, 40]`.
+    #[wasm_bindgen(js_name = setObstacleSpeed)]
+    pub fn set_obstacle_speed(&mut self, v: f64) -> Result<(), JsError> {
+        let v = in_range("speed", v, 0.0, MAX_OBSTACLE_SPEED)?;
+        let t = self.display;
+        self.each(|s| s.set_obstacle_speed(0, t, v))
+    }
+
+    /// Sets the LiDAR noise level `q` in `[0, 1]` (0.4 is the paper's 40 %).
+    #[wasm_bindgen(js_name = setNoise)]
+    pub fn set_noise(&mut self, q: f64) -> Result<(), JsError> {
+        let q = in_range("noise", q, 0.0, 1.0)?;
+        self.each(|s| s.set_noise(q))?;
+        self.scene.noise = q;
+        Ok(())
+    }
+
+    /// Chooses the solver: `"dopri5"` (adaptive Dormand–Prince 5(4)) or `"fixed"` (4th-order
+    /// Adams–Bashforth–Moulton, 10 steps per period). The step-time record starts again.
+    #[wasm_bindgen(js_name = setSolver)]
+    pub fn set_solver(&mut self, name: &str) -> Result<(), JsError> {
+        let m = method(name)?;
+        self.each(|s| s.set_method(m))?;
+        for car in &mut self.cars {
+            car.step_ms.clear();
+        }
+        self.scene.method = m;
+        self.solver = name.into();
+        Ok(())
+    }
+
+    /// Sets how much faster than wall-clock time the simulation runs, in `(0, 20]`.
+    #[wasm_bindgen(js_name = setSpeed)]
+    pub fn set_speed(&mut self, factor: f64) -> Result<(), JsError> {
+        self.speed = in_range("speed", factor, f64::MIN_POSITIVE, MAX_SPEED)?;
+        Ok(())
+    }
+
+    /// Turns the NMPC ghost on or off; the round starts again from its start (same seed) so
+    /// that all cars share it.
+    #[wasm_bindgen(js_name = setGhost)]
+    pub fn set_ghost(&mut self, on: bool) -> Result<(), JsError> {
+        if on != self.ghost {
+            self.ghost = on;
+            self.rebuild()?;
+        }
+        Ok(())
+    }
+
+    /// Display time, s.
+    #[wasm_bindgen(getter)]
+    pub fn time(&self) -> f64 {
+        self.display
+    }
+
+    /// Simulated time (the end of the last period run), s: at most 0.1 s ahead of `time`.
+    #[wasm_bindgen(getter, js_name = simTime)]
+    pub fn sim_time(&self) -> f64 {
+        self.periods as f64 * self.scene.case.dt
+    }
+
+    /// Length of a round, s.
+    #[wasm_bindgen(getter)]
+    pub fn duration(&self) -> f64 {
+        self.scene.case.periods as f64 * self.scene.case.dt
+    }
+
+    /// Whether the round has run to its end.
+    #[wasm_bindgen(getter)]
+    pub fn finished(&self) -> bool {
+        self.periods >= self.scene.case.periods
+    }
+
+    /// The round's seed.
+    #[wasm_bindgen(getter)]
+    pub fn seed(&self) -> f64 {
+        self.scene.scenario.seed as f64
+    }
+
+    /// The LiDAR noise level `q`.
+    #[wasm_bindgen(getter)]
+    pub fn noise(&self) -> f64 {
+        self.scene.noise
+    }
+
+    /// `"dopri5"` or `"fixed"`.
+    #[wasm_bindgen(getter)]
+    pub fn solver(&self) -> String {
+        self.solver.clone()
+    }
+
+    /// The speed-up over wall-clock time.
+    #[wasm_bindgen(getter)]
+    pub fn speed(&self) -> f64 {
+        self.speed
+    }
+
+    /// Whether the NMPC ghost runs.
+    #[wasm_bindgen(getter)]
+    pub fn ghost(&self) -> bool {
+        self.ghost
+    }
+
+    /// Number of cars (2, or 3 with the ghost).
+    #[wasm_bindgen(getter, js_name = carCount)]
+    pub fn car_count(&self) -> usize {
+        self.cars.len()
+    }
+
+    /// Rays of each car's LiDAR.
+    #[wasm_bindgen(getter)]
+    pub fn rays(&self) -> usize {
+        self.cars[0].held.len()
+    }
+
+    /// `[δ_max, a_max]`: the control bounds `|δ| ≤ δ_max` (rad), `|a| ≤ a_max` (m/s²).
+    pub fn bounds(&self) -> Vec<f64> {
+        vec![self.scene.case.delta_max, self.scene.case.accel_max]
+    }
+
+    /// Each car's `[px, py, θ, v]` at the display time.
+    pub fn poses(&self) -> Vec<f64> {
+        let t = self.display;
+        self.per_car(|c| c.sample_at(t).x.to_vec())
+    }
+
+    /// Each car's controls `[δ, a]` at the display time.
+    pub fn controls(&self) -> Vec<f64> {
+        let t = self.display;
+        self.per_car(|c| c.sample_at(t).u.to_vec())
+    }
+
+    /// Each car's `b` at the display time against the preceding vehicle as it is now (after a
+    /// drop this shows at once whether a car is inside the unsafe set), m².
+    pub fn barriers(&self) -> Vec<f64> {
+        let t = self.display;
+        self.per_car(|c| {
+            let s = c.sample_at(t);
+            vec![c.sim.barrier_at(&s.x, s.t)]
+        })
+    }
+
+    /// Each car's smallest recorded `b` since the round started, m².
+    #[wasm_bindgen(js_name = minBarriers)]
+    pub fn min_barriers(&self) -> Vec<f64> {
+        self.per_car(|c| vec![c.min_b])
+    }
+
+    /// Each car's QP at the display time (or, right after a live change, its answer to the new
+    /// scene) and over the round: `[relaxed now (0/1), slack now, relaxed samples, largest
+    /// slack]` (all 0 without a filter).
+    pub fn qp(&self) -> Vec<f64> {
+        let t = self.display;
+        self.per_car(|c| {
+            let s = c.qp_at(t);
+            vec![
+                f64::from(u8::from(s.relaxed)),
+                s.slack,
+                c.relaxed as f64,
+                c.max_slack,
+            ]
+        })
+    }
+
+    /// Car `car`'s LiDAR distances held over the current period, m.
+    pub fn scan(&self, car: f64) -> Result<Vec<f64>, JsError> {
+        Ok(self.car(car)?.held.clone())
+    }
+
+    /// Car `car`'s LiDAR rays from its pose at the display time: `[x_k, y_k]` of each ray's end.
+    #[wasm_bindgen(js_name = rayEnds)]
+    pub fn ray_ends(&self, car: f64) -> Result<Vec<f64>, JsError> {
+        let c = self.car(car)?;
+        let x = c.sample_at(self.display).x;
+        let lidar = c.sim.lidar();
+        Ok(c.held
+            .iter()
+            .enumerate()
+            .flat_map(|(k, &d)| {
+                let (ex, ey) = lidar.endpoint([x[0], x[1], x[2]], k, d);
+                [ex, ey]
+            })
+            .collect())
+    }
+
+    /// The preceding vehicle at the display time: `[cx, cy, length, width, speed]` (m, m/s).
+    pub fn obstacle(&self) -> Vec<f64> {
+        let o = self.cars[0].sim.obstacles()[0];
+        let (cx, cy) = o.centre_at(self.display);
+        vec![cx, cy, o.length, o.width, o.vx]
+    }
+
+    /// The dCBF's safety disk at the display time: `[cx, cy, r]` (m); `b < 0` inside it.
+    pub fn disk(&self) -> Vec<f64> {
+        let o = self.cars[0].sim.obstacles()[0];
+        let d = self.scene.case.disk(o);
+        let (cx, cy) = d.centre_at(self.display);
+        vec![cx, cy, d.radius]
+    }
+
+    /// Car `car`'s recorded samples of the last `window` seconds up to the display time, packed
+    /// as `[t, b, δ, a, slack]` per sample (b as recorded, against the scene of that time).
+    pub fn history(&self, car: f64, window: f64) -> Result<Vec<f64>, JsError> {
+        let window = in_range("window", window, 0.0, f64::MAX)?;
+        let c = self.car(car)?;
+        let samples = c.sim.samples();
+        let (from, to) = (self.display - window, self.display + 1e-9);
+        let lo = samples.partition_point(|s| s.t < from);
+        let hi = samples.partition_point(|s| s.t <= to);
+        Ok(samples[lo..hi]
+            .iter()
+            .flat_map(|s| [s.t, s.b, s.u[0], s.u[1], s.slack])
+            .collect())
+    }
+
+    /// Car `car`'s time per control period (LiDAR cast and integration) for the last periods
+    /// with the current solver, oldest first, ms, as measured with `performance.now()`.
+    #[wasm_bindgen(js_name = stepTimes)]
+    pub fn step_times(&self, car: f64) -> Result<Vec<f64>, JsError> {
+        Ok(self.car(car)?.step_ms.iter().copied().collect())
+    }
+
+    /// Why car `car` stopped, if it did.
+    #[wasm_bindgen(js_name = carError)]
+    pub fn car_error(&self, car: f64) -> Result<Option<String>, JsError> {
+        Ok(self.car(car)?.error.clone())
+    }
+}
+
+/// Runs one round of `controller` (`"node"` or `"dcbf"`) with `solver` and LiDAR noise `noise`
+/// from the start drawn with `seed`, and returns the time of each of its first `periods`
+/// control periods (the LiDAR cast and the integration, as [`Simulation`] times them), ms. The
+/// benchmark behind the page's step-time figure.
+#[wasm_bindgen(js_name = timeControlPeriods)]
+pub fn time_control_periods(
+    models: &Models,
+    controller: &str,
+    solver: &str,
+    noise: f64,
+    seed_value: f64,
+    periods: f64,
+) -> Result<Vec<f64>, JsError> {
+    let periods = count("periods", periods, ROUND_PERIODS)?;
+    let (controller, policy) = match controller {
+        "node" => (Controller::NeuralOde, &models.node),
+        "dcbf" => (Controller::Dcbf, &models.dcbf),
+        other => {
+            return Err(js(format!(
+                "controller = {other:?}: must be \"node\" or \"dcbf\""
+            )))
+        }
+    };
+    let case = CaseStudy {
+        periods,
+        ..CaseStudy::default()
+    };
+    let scene = Scene {
+        scenario: Simulation::sampled(&case, seed(seed_value)?)?,
+        case,
+        noise: in_range("noise", noise, 0.0, 1.0)?,
+        method: method(solver)?,
+    };
+    let mut car = Car::new(
+        controller,
+        ReferenceSpec::Policy(Box::new(policy.clone())),
+        &scene,
+    )?;
+    for _ in 0..periods {
+        car.period();
+        if let Some(e) = &car.error {
+            return Err(js(e));
+        }
+    }
+    Ok(car.step_ms.into_iter().collect())
+}
