@@ -1,0 +1,731 @@
+// The live demo: JavaScript owns the events and the drawing, dcbf-web (Rust → wasm) owns every
+// number of the simulation. No bundler: this module imports the wasm-bindgen output in pkg/.
+import init, { Models, Simulation, timeControlPeriods } from './pkg/dcbf_web.js';
+
+const NODE = 0;
+const DCBF = 1;
+const NMPC = 2;
+const LABELS = ['neural ODE', 'dCBF', 'NMPC expert'];
+const COLOURS = ['#e8590c', '#1c7ed6', '#868e96'];
+const MODEL_FILES = [
+  'models/node/model.json',
+  'models/node/model.safetensors',
+  'models/dcbf/model.json',
+  'models/dcbf/model.safetensors',
+];
+// Page geometry (drawing only): 4 m lanes; the ego's lane is centred on y = 0, the overtaking
+// lane on y = 4.
+const LANE_EDGES = [-6, 10];
+const LANE_MARKS = [-2, 2, 6];
+const VIEW_METRES = { x: 90, y: 22 };
+const EGO_SIZE = { length: 5, width: 2 };
+const PLOT_WINDOW = 10; // s of history in the plots
+const TIME_POINTS = 150; // control steps in the compute-time plot
+const ROUND_PAUSE = 1.5; // s between the end of a round and the next one
+const BRING_AHEAD = 35; // m ahead of the leading car where "bring ahead" puts the vehicle
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+
+const state = {
+  sim: null,
+  models: null,
+  playing: params.get('paused') !== '1',
+  lidarCar: DCBF,
+  camera: { x: 0, y: 2, scale: 10 },
+  drag: null,
+  hover: false,
+  banner: { text: '', until: 0 },
+  roundEnd: null,
+  frames: [],
+  loadMs: NaN,
+  ready: false,
+  errors: [],
+  view: { w: 0, h: 0 },
+};
+
+function randomSeed() {
+  const a = new Uint32Array(1);
+  crypto.getRandomValues(a);
+  return a[0] % 1000000;
+}
+
+// ---------------------------------------------------------------- loading
+
+async function fetchBytes(url) {
+  const r = await fetch(url);
+  if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
+  return new Uint8Array(await r.arrayBuffer());
+}
+
+async function load() {
+  const [, ...bytes] = await Promise.all([init(), ...MODEL_FILES.map(fetchBytes)]);
+  state.models = new Models(...bytes);
+  const seed = params.has('seed') ? Number(params.get('seed')) : 1;
+  state.sim = new Simulation(state.models, seed);
+  applyControls();
+  snapCamera();
+  resize();
+  frame(performance.now());
+  state.loadMs = performance.now();
+  state.ready = true;
+}
+
+// ---------------------------------------------------------------- controls
+
+function noiseLevel() {
+  return $('noise-on').checked ? Number($('noise').value) / 100 : 0;
+}
+
+function speed() {
+  return Number(document.querySelector('input[name="speed"]:checked').value);
+}
+
+/// Hands every control's value to the simulation (after a load or a new start).
+function applyControls() {
+  const sim = state.sim;
+  sim.setNoise(noiseLevel());
+  sim.setSpeed(speed());
+  sim.setSolver($('solver').value);
+  sim.setGhost($('ghost').checked);
+  state.lidarCar = Number($('lidar-car').value);
+  $('noise-value').textContent = `${$('noise').value} %`;
+  $('play').textContent = state.playing ? 'Pause' : 'Play';
+}
+
+function newRound(seed) {
+  state.sim.reset(seed);
+  state.roundEnd = null;
+  state.banner.until = 0;
+  snapCamera();
+}
+
+function togglePlay() {
+  state.playing = !state.playing;
+  $('play').textContent = state.playing ? 'Pause' : 'Play';
+}
+
+function wireControls() {
+  $('play').addEventListener('click', togglePlay);
+  $('reset').addEventListener('click', () => newRound(randomSeed()));
+  for (const r of document.querySelectorAll('input[name="speed"]')) {
+    r.addEventListener('change', () => state.sim.setSpeed(speed()));
+  }
+  $('solver').addEventListener('change', () => state.sim.setSolver($('solver').value));
+  $('noise-on').addEventListener('change', () => state.sim.setNoise(noiseLevel()));
+  $('noise').addEventListener('input', () => {
+    $('noise-value').textContent = `${$('noise').value} %`;
+    state.sim.setNoise(noiseLevel());
+  });
+  $('bring').addEventListener('click', bringAhead);
+  $('lidar-car').addEventListener('change', () => {
+    state.lidarCar = Number($('lidar-car').value);
+  });
+  $('ghost').addEventListener('change', () => {
+    state.sim.setGhost($('ghost').checked);
+    state.roundEnd = null;
+    snapCamera();
+  });
+  document.addEventListener('keydown', (e) => {
+    if (e.code === 'Space' && e.target === document.body) {
+      e.preventDefault();
+      togglePlay();
+    }
+  });
+  const road = $('road');
+  road.addEventListener('pointerdown', pointerDown);
+  road.addEventListener('pointermove', pointerMove);
+  road.addEventListener('pointerup', pointerUp);
+  road.addEventListener('pointercancel', pointerUp);
+  window.addEventListener('resize', resize);
+}
+
+// ---------------------------------------------------------------- camera and coordinates
+
+function resize() {
+  for (const c of document.querySelectorAll('canvas')) {
+    const r = c.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1;
+    c.width = Math.max(1, Math.round(r.width * dpr));
+    c.height = Math.max(1, Math.round(r.height * dpr));
+  }
+  const r = $('road').getBoundingClientRect();
+  state.view = { w: r.width, h: r.height };
+  // 90 m of road across a wide window; a narrow one shows less of it (at least 45 m), so that
+  // the cars stay big enough to see and grab.
+  const metres = Math.min(VIEW_METRES.x, Math.max(VIEW_METRES.x / 2, r.width / 9));
+  state.camera.scale = Math.min(r.width / metres, r.height / VIEW_METRES.y);
+}
+
+function cameraTarget() {
+  const p = state.sim.poses();
+  const x = (p[NODE * 4] + p[DCBF * 4]) / 2;
+  return x + 0.15 * (state.view.w / state.camera.scale);
+}
+
+function snapCamera() {
+  state.camera.x = cameraTarget();
+}
+
+/// The camera moves with the cars (their mean is smooth); it holds still while dragging, so that
+/// the road does not slide under the pointer.
+function followCamera() {
+  if (!state.drag) state.camera.x = cameraTarget();
+}
+
+function toScreen(x, y) {
+  const { camera: c, view } = state;
+  return [(x - c.x) * c.scale + view.w / 2, view.h / 2 - (y - c.y) * c.scale];
+}
+
+function toWorld(sx, sy) {
+  const { camera: c, view } = state;
+  return [(sx - view.w / 2) / c.scale + c.x, c.y - (sy - view.h / 2) / c.scale];
+}
+
+function pointerWorld(e) {
+  const r = $('road').getBoundingClientRect();
+  return toWorld(e.clientX - r.left, e.clientY - r.top);
+}
+
+// ---------------------------------------------------------------- dragging the preceding vehicle
+
+function overObstacle(x, y) {
+  const [cx, cy, length, width] = state.sim.obstacle();
+  const margin = 1.5;
+  return Math.abs(x - cx) <= length / 2 + margin && Math.abs(y - cy) <= width / 2 + margin;
+}
+
+function pointerDown(e) {
+  const [x, y] = pointerWorld(e);
+  if (!overObstacle(x, y)) return;
+  const [cx, cy] = state.sim.obstacle();
+  state.drag = { id: e.pointerId, dx: x - cx, dy: y - cy, x: cx, y: cy };
+  $('road').setPointerCapture(e.pointerId);
+  $('road').className = 'grabbing';
+  e.preventDefault();
+}
+
+function pointerMove(e) {
+  const [x, y] = pointerWorld(e);
+  const d = state.drag;
+  if (d && e.pointerId === d.id) {
+    d.x = x - d.dx;
+    d.y = y - d.dy;
+    state.sim.setObstacle(d.x, d.y);
+  } else {
+    $('road').className = overObstacle(x, y) ? 'grab' : '';
+  }
+}
+
+function pointerUp(e) {
+  const d = state.drag;
+  if (!d || e.pointerId !== d.id) return;
+  state.sim.setObstacle(d.x, d.y);
+  state.drag = null;
+  $('road').className = 'grab';
+  const b = state.sim.barriers();
+  const inside = [...b].map((v, i) => [v, i]).filter(([v]) => v < 0);
+  if (inside.length > 0) {
+    const who = inside.map(([v, i]) => `${LABELS[i]} (b = ${v.toFixed(1)} m²)`).join(', ');
+    showBanner(`Dropped inside the unsafe set of: ${who}. The guarantee needs a safe start, so ` +
+      'b stays below 0 for a moment; the dCBF steers out, its QP status below the road.', 5);
+  }
+}
+
+/// Puts the preceding vehicle back in the ego lane ahead of the cars (once they have passed it,
+/// or when it has run off the view).
+function bringAhead() {
+  const p = state.sim.poses();
+  let lead = -Infinity;
+  for (let i = 0; i < state.sim.carCount; i++) lead = Math.max(lead, p[4 * i]);
+  state.sim.setObstacle(lead + BRING_AHEAD, 0);
+}
+
+/// Shows the "bring ahead" button, on the side where the preceding vehicle left the view.
+function drawBring() {
+  const [cx, , length] = state.sim.obstacle();
+  const [sx] = toScreen(cx, 0);
+  const half = (length / 2) * state.camera.scale;
+  const side = sx + half < 0 ? 'behind' : sx - half > state.view.w ? 'ahead' : null;
+  const button = $('bring');
+  if (side === null) {
+    if (!button.hidden) button.hidden = true;
+    return;
+  }
+  const gap = Math.abs(cx - toWorld(side === 'behind' ? 0 : state.view.w, 0)[0]);
+  const text = side === 'behind'
+    ? `◀ preceding vehicle ${gap.toFixed(0)} m behind — bring it ahead`
+    : `preceding vehicle ${gap.toFixed(0)} m ahead ▶ — bring it closer`;
+  if (button.textContent !== text) button.textContent = text;
+  if (button.className !== `bring ${side}`) button.className = `bring ${side}`;
+  if (button.hidden) button.hidden = false;
+}
+
+function showBanner(text, seconds) {
+  state.banner = { text, until: performance.now() + seconds * 1000 };
+}
+
+// ---------------------------------------------------------------- the frame loop
+
+let lastFrame = null;
+
+function frame(now) {
+  try {
+    // rAF time stamps are frame start times: the first can precede the performance.now() of load.
+    const dt = lastFrame === null ? 0 : Math.min(0.25, Math.max(0, now - lastFrame) / 1000);
+    lastFrame = now;
+    step(dt, now);
+    followCamera();
+    drawRoad();
+    drawBring();
+    drawPlots();
+    drawStatus(now);
+    state.frames.push(now);
+    while (state.frames.length > 0 && state.frames[0] < now - 1000) state.frames.shift();
+  } catch (err) {
+    fail(err);
+    return;
+  }
+  requestAnimationFrame(frame);
+}
+
+function step(dt, now) {
+  const sim = state.sim;
+  if (state.drag) sim.setObstacle(state.drag.x, state.drag.y);
+  if (!state.playing) return;
+  sim.step(dt);
+  if (sim.finished) {
+    if (state.roundEnd === null) state.roundEnd = now;
+    if (now - state.roundEnd > ROUND_PAUSE * 1000) newRound(randomSeed());
+  }
+}
+
+function fail(err) {
+  state.errors.push(String(err && err.message ? err.message : err));
+  console.error('dcbf demo:', err);
+  const b = $('banner');
+  b.hidden = false;
+  b.textContent = `Error: ${err && err.message ? err.message : err}`;
+}
+
+// ---------------------------------------------------------------- drawing the road
+
+function context(canvas) {
+  const ctx = canvas.getContext('2d');
+  const dpr = canvas.width / Math.max(1, canvas.getBoundingClientRect().width);
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  return ctx;
+}
+
+function drawRoad() {
+  const canvas = $('road');
+  const ctx = context(canvas);
+  const sim = state.sim;
+  const { w, h } = state.view;
+  const s = state.camera.scale;
+  ctx.fillStyle = '#b7d7a8';
+  ctx.fillRect(0, 0, w, h);
+  const [, top] = toScreen(0, LANE_EDGES[1]);
+  const [, bottom] = toScreen(0, LANE_EDGES[0]);
+  ctx.fillStyle = '#5c636a';
+  ctx.fillRect(0, top, w, bottom - top);
+  ctx.strokeStyle = '#f8f9fa';
+  ctx.lineWidth = 2;
+  for (const y of LANE_EDGES) hline(ctx, toScreen(0, y)[1], w, []);
+  const dash = 3 * s;
+  ctx.lineDashOffset = ((state.camera.x * s) % (4 * dash) + 4 * dash) % (4 * dash);
+  for (const y of LANE_MARKS) hline(ctx, toScreen(0, y)[1], w, [dash, 3 * dash]);
+  ctx.lineDashOffset = 0;
+
+  // The dCBF's safety disk: b < 0 inside.
+  const [dx, dy, r] = sim.disk();
+  const [sx, sy] = toScreen(dx, dy);
+  ctx.beginPath();
+  ctx.arc(sx, sy, r * s, 0, 2 * Math.PI);
+  ctx.fillStyle = 'rgba(224, 49, 49, 0.16)';
+  ctx.fill();
+  ctx.setLineDash([6, 4]);
+  ctx.strokeStyle = 'rgba(224, 49, 49, 0.9)';
+  ctx.lineWidth = 1.5;
+  ctx.stroke();
+  ctx.setLineDash([]);
+  const [, diskTop] = toScreen(dx, dy + r);
+  label(ctx, 'unsafe set b < 0', sx, diskTop - 6, '#c92a2a', 'center');
+
+  // LiDAR rays of the selected car.
+  const car = Math.min(state.lidarCar, sim.carCount - 1);
+  const p = sim.poses();
+  const ends = sim.rayEnds(car);
+  const [ox, oy] = toScreen(p[car * 4], p[car * 4 + 1]);
+  ctx.strokeStyle = hexAlpha(COLOURS[car], 0.35);
+  ctx.lineWidth = 1;
+  ctx.beginPath();
+  for (let k = 0; k < ends.length; k += 2) {
+    const [ex, ey] = toScreen(ends[k], ends[k + 1]);
+    ctx.moveTo(ox, oy);
+    ctx.lineTo(ex, ey);
+  }
+  ctx.stroke();
+  const scan = sim.scan(car);
+  ctx.fillStyle = hexAlpha(COLOURS[car], 0.9);
+  for (let k = 0; k < scan.length; k++) {
+    if (scan[k] >= 30 - 1e-9) continue;
+    const [ex, ey] = toScreen(ends[2 * k], ends[2 * k + 1]);
+    ctx.fillRect(ex - 1.5, ey - 1.5, 3, 3);
+  }
+
+  // The preceding vehicle.
+  const [cx, cy, length, width, v] = sim.obstacle();
+  vehicle(ctx, cx, cy, 0, length, width, state.drag ? '#343a40' : '#495057', 1);
+  const [lx, ly] = toScreen(cx, cy - width / 2);
+  label(ctx, `preceding, ${v.toFixed(0)} m/s${state.drag ? '' : ' — drag me'}`, lx, ly + 14, '#212529', 'center');
+
+  // The ego cars (the ghost first, under the others).
+  const b = sim.barriers();
+  for (const i of order(sim.carCount)) {
+    const [px, py, theta] = [p[i * 4], p[i * 4 + 1], p[i * 4 + 2]];
+    vehicle(ctx, px, py, theta, EGO_SIZE.length, EGO_SIZE.width, COLOURS[i], i === NMPC ? 0.55 : 1);
+    const [tx, ty] = toScreen(px, py + EGO_SIZE.width / 2);
+    const text = `${LABELS[i]}  b = ${b[i].toFixed(1)}`;
+    label(ctx, text, tx, ty - 6, b[i] < 0 ? '#c92a2a' : COLOURS[i], 'center');
+  }
+}
+
+function order(n) {
+  return n > NMPC ? [NMPC, NODE, DCBF] : [NODE, DCBF];
+}
+
+function hline(ctx, y, w, dash) {
+  ctx.setLineDash(dash);
+  ctx.beginPath();
+  ctx.moveTo(0, y);
+  ctx.lineTo(w, y);
+  ctx.stroke();
+  ctx.setLineDash([]);
+}
+
+function vehicle(ctx, x, y, theta, length, width, colour, alpha) {
+  const s = state.camera.scale;
+  const [sx, sy] = toScreen(x, y);
+  ctx.save();
+  ctx.globalAlpha = alpha;
+  ctx.translate(sx, sy);
+  ctx.rotate(-theta);
+  ctx.fillStyle = colour;
+  roundRect(ctx, (-length / 2) * s, (-width / 2) * s, length * s, width * s, 0.35 * s);
+  ctx.fill();
+  ctx.fillStyle = 'rgba(255, 255, 255, 0.75)'; // windscreen: shows the heading
+  ctx.fillRect(0.6 * s, (-width / 2 + 0.25) * s, 0.7 * s, (width - 0.5) * s);
+  ctx.restore();
+}
+
+function roundRect(ctx, x, y, w, h, r) {
+  ctx.beginPath();
+  ctx.moveTo(x + r, y);
+  ctx.arcTo(x + w, y, x + w, y + h, r);
+  ctx.arcTo(x + w, y + h, x, y + h, r);
+  ctx.arcTo(x, y + h, x, y, r);
+  ctx.arcTo(x, y, x + w, y, r);
+  ctx.closePath();
+}
+
+function label(ctx, text, x, y, colour, align) {
+  ctx.font = '600 12px system-ui, sans-serif';
+  ctx.textAlign = align;
+  ctx.lineWidth = 3;
+  ctx.strokeStyle = 'rgba(255, 255, 255, 0.85)';
+  ctx.strokeText(text, x, y);
+  ctx.fillStyle = colour;
+  ctx.fillText(text, x, y);
+}
+
+function hexAlpha(hex, a) {
+  const n = parseInt(hex.slice(1), 16);
+  return `rgba(${n >> 16}, ${(n >> 8) & 255}, ${n & 255}, ${a})`;
+}
+
+// ---------------------------------------------------------------- plots
+
+const sqrtScale = (v) => Math.sign(v) * Math.sqrt(Math.abs(v));
+
+function drawPlots() {
+  const sim = state.sim;
+  const t = sim.time;
+  const t0 = Math.max(0, t - PLOT_WINDOW);
+  const histories = [];
+  for (let i = 0; i < sim.carCount; i++) histories.push(sim.history(i, PLOT_WINDOW));
+  const series = (field) => histories.map((h, i) => ({ h, field, colour: COLOURS[i] }));
+  let lo = -25;
+  let hi = 100;
+  for (const h of histories) {
+    for (let k = 1; k < h.length; k += 5) {
+      lo = Math.min(lo, h[k]);
+      hi = Math.max(hi, h[k]);
+    }
+  }
+  plot($('plot-b'), {
+    x: [t0, t0 + PLOT_WINDOW],
+    y: [sqrtScale(lo) * 1.05, sqrtScale(hi) * 1.05],
+    map: sqrtScale,
+    series: series(1),
+    ticks: [-400, -100, -25, 0, 25, 100, 400, 900, 1600].filter((v) => v >= lo && v <= hi),
+    lines: [{ v: 0, colour: '#e03131', dash: [] }],
+  });
+  const [deltaMax, accelMax] = sim.bounds();
+  plot($('plot-delta'), {
+    x: [t0, t0 + PLOT_WINDOW],
+    y: [-deltaMax * 1.2, deltaMax * 1.2],
+    series: series(2),
+    ticks: [-deltaMax, 0, deltaMax],
+    lines: [{ v: -deltaMax, colour: '#adb5bd', dash: [4, 3] }, { v: deltaMax, colour: '#adb5bd', dash: [4, 3] }],
+  });
+  plot($('plot-a'), {
+    x: [t0, t0 + PLOT_WINDOW],
+    y: [-accelMax * 1.2, accelMax * 1.2],
+    series: series(3),
+    ticks: [-accelMax, 0, accelMax],
+    lines: [{ v: -accelMax, colour: '#adb5bd', dash: [4, 3] }, { v: accelMax, colour: '#adb5bd', dash: [4, 3] }],
+  });
+  drawTimes();
+}
+
+function plot(canvas, o) {
+  const ctx = context(canvas);
+  const r = canvas.getBoundingClientRect();
+  const pad = { l: 38, r: 6, t: 4, b: 14 };
+  const W = r.width - pad.l - pad.r;
+  const H = r.height - pad.t - pad.b;
+  const map = o.map || ((v) => v);
+  const X = (x) => pad.l + ((x - o.x[0]) / (o.x[1] - o.x[0])) * W;
+  const Y = (v) => pad.t + (1 - (map(v) - o.y[0]) / (o.y[1] - o.y[0])) * H;
+  ctx.clearRect(0, 0, r.width, r.height);
+  ctx.font = '10px system-ui, sans-serif';
+  ctx.fillStyle = '#6c757d';
+  ctx.textAlign = 'right';
+  ctx.strokeStyle = '#e9ecef';
+  ctx.lineWidth = 1;
+  for (const v of o.ticks) {
+    const y = Y(v);
+    ctx.beginPath();
+    ctx.moveTo(pad.l, y);
+    ctx.lineTo(pad.l + W, y);
+    ctx.stroke();
+    ctx.fillText(formatTick(v), pad.l - 4, y + 3);
+  }
+  ctx.textAlign = 'center';
+  const xStep = o.xStep ?? 2;
+  for (let s = Math.ceil(o.x[0] / xStep) * xStep; s <= o.x[1]; s += xStep) {
+    ctx.fillText(o.xLabel ? o.xLabel(s) : `${s}`, X(s), pad.t + H + 11);
+  }
+  for (const l of o.lines) {
+    ctx.strokeStyle = l.colour;
+    ctx.setLineDash(l.dash);
+    ctx.beginPath();
+    ctx.moveTo(pad.l, Y(l.v));
+    ctx.lineTo(pad.l + W, Y(l.v));
+    ctx.stroke();
+  }
+  ctx.setLineDash([]);
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(pad.l, pad.t, W, H);
+  ctx.clip();
+  ctx.lineWidth = 1.6;
+  for (const { h, field, colour } of o.series) {
+    ctx.strokeStyle = colour;
+    ctx.beginPath();
+    for (let k = 0; k < h.length; k += 5) {
+      const x = X(h[k]);
+      const y = Y(h[k + field]);
+      if (k === 0) ctx.moveTo(x, y);
+      else ctx.lineTo(x, y);
+    }
+    ctx.stroke();
+  }
+  ctx.restore();
+}
+
+function formatTick(v) {
+  if (v === 0) return '0';
+  return Math.abs(v) >= 10 ? v.toFixed(0) : v.toFixed(1);
+}
+
+function stats(times) {
+  if (times.length === 0) return { n: 0, meanMs: NaN, medianMs: NaN, p95Ms: NaN, maxMs: NaN };
+  const sorted = Float64Array.from(times).sort();
+  const q = (p) => sorted[Math.min(sorted.length - 1, Math.floor(p * sorted.length))];
+  const mean = sorted.reduce((a, b) => a + b, 0) / sorted.length;
+  return { n: sorted.length, meanMs: mean, medianMs: q(0.5), p95Ms: q(0.95), maxMs: sorted[sorted.length - 1] };
+}
+
+function drawTimes() {
+  const sim = state.sim;
+  const canvas = $('plot-time');
+  const all = [];
+  for (let i = 0; i < sim.carCount; i++) all.push(sim.stepTimes(i));
+  const recent = all.map((t) => t.slice(Math.max(0, t.length - TIME_POINTS)));
+  // Up to 3× the median: the first steps after a load (the engine still compiling) would
+  // flatten the plot otherwise.
+  let hi = 0.2;
+  for (const t of recent) if (t.length > 0) hi = Math.max(hi, 3 * stats(t).medianMs);
+  const series = recent.map((t, i) => {
+    const h = new Float64Array(t.length * 5);
+    for (let k = 0; k < t.length; k++) {
+      h[5 * k] = k;
+      h[5 * k + 1] = t[k];
+    }
+    return { h, field: 1, colour: COLOURS[i] };
+  });
+  plot(canvas, {
+    x: [0, TIME_POINTS],
+    y: [0, hi],
+    xStep: 50,
+    xLabel: (k) => (k === TIME_POINTS ? 'now' : `−${TIME_POINTS - k}`),
+    series,
+    ticks: [0, hi / 2].map((v) => Number(v.toPrecision(2))),
+    lines: [],
+  });
+  const ctx = context(canvas);
+  ctx.font = '11px system-ui, sans-serif';
+  ctx.textAlign = 'left';
+  recent.forEach((t, i) => {
+    const m = stats(t);
+    ctx.fillStyle = COLOURS[i];
+    const value = m.n > 0 ? `${(m.medianMs * 1000).toFixed(0)} µs median` : '—';
+    ctx.fillText(`${LABELS[i]}: ${value}`, 44, 14 + 13 * i);
+  });
+}
+
+// ---------------------------------------------------------------- status line
+
+function drawStatus(now) {
+  const sim = state.sim;
+  const b = sim.barriers();
+  const minB = sim.minBarriers();
+  const qp = sim.qp();
+  const parts = [`<span>t = ${sim.time.toFixed(1)} / ${sim.duration.toFixed(0)} s · seed ${sim.seed} · ${sim.solver}</span>`];
+  for (let i = 0; i < sim.carCount; i++) {
+    const cls = minB[i] < -1e-3 ? 'unsafe' : 'ok';
+    let text = `<span><span class="car" style="color:${COLOURS[i]}">${LABELS[i]}</span> b = ${b[i].toFixed(1)}, ` +
+      `min <span class="${cls}">${minB[i].toFixed(2)}</span>`;
+    if (i === DCBF) {
+      const relaxed = qp[4 * i] > 0;
+      text += relaxed
+        ? ` · <span class="unsafe">QP relaxed, slack ${qp[4 * i + 1].toExponential(1)}</span>`
+        : ' · QP solved';
+      if (qp[4 * i + 2] > 0) text += ` (${qp[4 * i + 2]} relaxed samples)`;
+    }
+    const err = sim.carError(i);
+    if (err) text += ` · <span class="unsafe">stopped: ${escapeHtml(err)}</span>`;
+    parts.push(`${text}</span>`);
+  }
+  const html = parts.join('');
+  const status = $('status');
+  if (status.innerHTML !== html) status.innerHTML = html;
+  const banner = $('banner');
+  const show = now < state.banner.until;
+  if (show && banner.textContent !== state.banner.text) banner.textContent = state.banner.text;
+  if (banner.hidden === show && state.errors.length === 0) banner.hidden = !show;
+}
+
+function escapeHtml(text) {
+  return text.replace(/[&<>"]/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;' })[c]);
+}
+
+// ---------------------------------------------------------------- the read-only test hook
+
+function lidarSummary() {
+  const sim = state.sim;
+  const car = Math.min(state.lidarCar, sim.carCount - 1);
+  const d = sim.scan(car);
+  let sum = 0;
+  let min = Infinity;
+  let hits = 0;
+  for (const v of d) {
+    sum += v;
+    min = Math.min(min, v);
+    if (v < 30 - 1e-9) hits += 1;
+  }
+  return { car: LABELS[car], noise: sim.noise, rays: d.length, sum, min, mean: sum / d.length, hits };
+}
+
+function carsNow() {
+  const sim = state.sim;
+  const p = sim.poses();
+  const u = sim.controls();
+  const b = sim.barriers();
+  const minB = sim.minBarriers();
+  const qp = sim.qp();
+  const cars = [];
+  for (let i = 0; i < sim.carCount; i++) {
+    cars.push({
+      label: LABELS[i],
+      b: b[i],
+      minB: minB[i],
+      pose: { px: p[4 * i], py: p[4 * i + 1], theta: p[4 * i + 2], v: p[4 * i + 3] },
+      controls: { delta: u[2 * i], a: u[2 * i + 1] },
+      qp: { relaxed: qp[4 * i] > 0, slack: qp[4 * i + 1], relaxedSamples: qp[4 * i + 2], maxSlack: qp[4 * i + 3] },
+      error: sim.carError(i) ?? null,
+    });
+  }
+  return cars;
+}
+
+/// Times `periods` control periods of a fresh round (the benchmark of the README's figure):
+/// the per-period times measured inside wasm, and the wall time of each whole call.
+function benchmark({ controller = 'dcbf', solver = 'dopri5', noise = 0.4, seed = 1, periods = 100, repeats = 5 } = {}) {
+  const per = [];
+  const walls = [];
+  // One round first, unmeasured, so that the engine has compiled the hot code with its
+  // optimising tier.
+  timeControlPeriods(state.models, controller, solver, noise, seed, periods);
+  for (let r = 0; r < repeats; r++) {
+    const t0 = performance.now();
+    const times = timeControlPeriods(state.models, controller, solver, noise, seed, periods);
+    walls.push(performance.now() - t0);
+    per.push(...times);
+  }
+  const s = stats(per);
+  return { controller, solver, noise, seed, periods, repeats, ...s, callMs: walls, crossOriginIsolated: self.crossOriginIsolated === true };
+}
+
+window.dcbfDemo = Object.freeze({
+  get ready() { return state.ready; },
+  get errors() { return [...state.errors]; },
+  get loadMs() { return state.loadMs; },
+  get playing() { return state.playing; },
+  get time() { return state.sim.time; },
+  get simTime() { return state.sim.simTime; },
+  get seed() { return state.sim.seed; },
+  get solver() { return state.sim.solver; },
+  get speed() { return state.sim.speed; },
+  get noise() { return state.sim.noise; },
+  get cars() { return carsNow(); },
+  get obstacle() {
+    const [x, y, length, width, speed] = state.sim.obstacle();
+    return { x, y, length, width, speed };
+  },
+  /// The client (viewport CSS pixel) coordinates of the world point (x, y), m.
+  toClient(x, y) {
+    const [sx, sy] = toScreen(x, y);
+    const r = $('road').getBoundingClientRect();
+    return { x: r.left + sx, y: r.top + sy };
+  },
+  get metresPerPixel() { return 1 / state.camera.scale; },
+  get lidar() { return lidarSummary(); },
+  get stepTimes() {
+    const sim = state.sim;
+    const cars = [];
+    for (let i = 0; i < sim.carCount; i++) cars.push({ label: LABELS[i], ...stats(sim.stepTimes(i)) });
+    return { solver: sim.solver, crossOriginIsolated: self.crossOriginIsolated === true, cars };
+  },
+  get fps() { return Math.max(0, state.frames.length - 1); },
+  benchmark,
+});
+
+// ---------------------------------------------------------------- start
+
+$('timer-note').textContent = self.crossOriginIsolated ? '' : '(0.1 ms timer here)';
+wireControls();
+load().catch(fail);
