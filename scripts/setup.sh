@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Idempotent set-up of everything the tests need beyond the Rust toolchain:
 #  - the wasm32-unknown-unknown target,
-#  - wasm-bindgen-cli at exactly the version of the wasm-bindgen crate in Cargo.lock.
+#  - wasm-bindgen-cli at exactly the version of the wasm-bindgen crate in Cargo.lock,
+#  - Debian's chromium and the browser test's npm packages (tests/browser/).
 # Safe to run again: each step checks first and does nothing when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,4 +39,20 @@ if ! command -v node >/dev/null 2>&1; then
   echo "setup: Node.js is required for the wasm tests (apt-get install nodejs)" >&2
   exit 1
 fi
-echo "setup: ok (wasm-bindgen ${want}, $(node --version))"
+
+# The browser test: Debian's Chromium (Playwright cannot download a browser here) and the
+# pinned playwright-core from tests/browser/package-lock.json.
+if [ ! -x /usr/bin/chromium ]; then
+  echo "setup: installing Debian's chromium for the browser test"
+  if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
+  ${sudo} apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive ${sudo} apt-get install -y -qq chromium >/dev/null
+fi
+# npm ci runs again only when the lock file changed since it last did (a copy is its stamp).
+stamp=tests/browser/node_modules/.dcbf-package-lock.json
+if ! cmp -s tests/browser/package-lock.json "${stamp}" 2>/dev/null; then
+  echo "setup: installing the browser test's npm packages (npm ci)"
+  (cd tests/browser && npm ci --no-audit --no-fund --loglevel=error)
+  cp tests/browser/package-lock.json "${stamp}"
+fi
+echo "setup: ok (wasm-bindgen ${want}, $(node --version), $(/usr/bin/chromium --version 2>/dev/null | head -n 1))"

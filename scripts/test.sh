@@ -23,4 +23,25 @@ cargo build --release --target wasm32-unknown-unknown -p dcbf-core -p dcbf-web
 step "dcbf-core and dcbf-web tests under wasm32 in Node"
 cargo test --release --target wasm32-unknown-unknown -p dcbf-core -p dcbf-web
 
+step "the live demo in headless Chromium (Playwright)"
+scripts/serve.sh --build-only
+artifacts=target/browser-artifacts
+mkdir -p "${artifacts}"
+# The native side of the step-time comparison, measured now on the same machine.
+cargo run --release --quiet -p dcbf-web --example step_time >"${artifacts}/native-step-time.json"
+port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+scripts/serve.sh --no-build "${port}" >"${artifacts}/server.log" 2>&1 &
+server=$!
+trap 'kill "${server}" 2>/dev/null || true' EXIT
+for _ in $(seq 100); do
+  if (exec 3<>"/dev/tcp/127.0.0.1/${port}") 2>/dev/null; then break; fi
+  sleep 0.1
+done
+DCBF_URL="http://127.0.0.1:${port}/" DCBF_ARTIFACTS="${artifacts}" \
+  DCBF_NATIVE="${artifacts}/native-step-time.json" \
+  node --test tests/browser/demo.test.mjs
+kill "${server}" 2>/dev/null || true
+trap - EXIT
+echo "browser artifacts (screenshots, results.json): ${artifacts}/"
+
 step "all tests passed"
