@@ -19,7 +19,7 @@ for arg in "$@"; do
     --build-only) serve=0 ;;
     --no-build) build=0 ;;
     -h | --help)
-      sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'
+      sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'
       exit 0
       ;;
     *)

@@ -386,9 +386,11 @@ function drawRoad() {
   for (const i of order(sim.carCount)) {
     const [px, py, theta] = [p[i * 4], p[i * 4 + 1], p[i * 4 + 2]];
     vehicle(ctx, px, py, theta, EGO_SIZE.length, EGO_SIZE.width, COLOURS[i], i === NMPC ? 0.55 : 1);
-    const [tx, ty] = toScreen(px, py + EGO_SIZE.width / 2);
+    // Labels above the cars; the ghost's below it, as it often drives right next to the dCBF.
+    const below = i === NMPC;
+    const [tx, ty] = toScreen(px, py + (below ? -1 : 1) * (EGO_SIZE.width / 2));
     const text = `${LABELS[i]}  b = ${b[i].toFixed(1)}`;
-    label(ctx, text, tx, ty - 6, b[i] < 0 ? '#c92a2a' : COLOURS[i], 'center');
+    label(ctx, text, tx, below ? ty + 14 : ty - 6, b[i] < 0 ? '#c92a2a' : COLOURS[i], 'center');
   }
 }
 
