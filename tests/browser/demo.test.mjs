@@ -238,9 +238,10 @@ test('in-browser time per control step (reported next to native)', async () => {
   results.native = native;
   const rows = Object.entries(bench).map(([k, b]) => {
     const n = native?.[k];
-    const ratio = n ? b.meanMs / n.meanMs : NaN;
-    return `${k.padEnd(12)} browser mean ${(b.meanMs * 1000).toFixed(1)} µs, median ${(b.medianMs * 1000).toFixed(1)} µs` +
-      (n ? `; native mean ${(n.meanMs * 1000).toFixed(1)} µs → ${ratio.toFixed(2)}×` : '');
+    const us = (ms) => `${(ms * 1000).toFixed(1)} µs`;
+    return `${k.padEnd(12)} browser mean ${us(b.meanMs)}, median ${us(b.medianMs)}` +
+      (n ? `; native mean ${us(n.meanMs)}, median ${us(n.medianMs)}; ` +
+        `browser/native ${(b.meanMs / n.meanMs).toFixed(2)}× (means), ${(b.medianMs / n.medianMs).toFixed(2)}× (medians)` : '');
   });
   console.log(`time per 0.1 s control step (cross-origin isolated: ${bench.dcbf_dopri5.crossOriginIsolated}):\n  ${rows.join('\n  ')}`);
   for (const b of Object.values(bench)) {
