@@ -32,6 +32,9 @@ const RESIDUAL_TOL: f64 = 1e-4;
 const POLISH_MAX_CANDIDATES: usize = 10;
 /// Polished points may violate a unit row by at most this, relative to `1 + |b̃ᵢ|`.
 const POLISH_FEAS_TOL: f64 = 1e-9;
+/// A (nearly) solved Clarabel point that polishing cannot reproduce is used as it is only if it
+/// violates no unit row by more than this, relative to `1 + |b̃ᵢ| + ‖ŷ‖`.
+const UNPOLISHED_FEAS_TOL: f64 = 1e-7;
 
 /// Clarabel-backed solver for any `n`.
 #[derive(Clone, Debug)]
@@ -232,7 +235,18 @@ impl ClarabelQp {
         let a = csc_from_rows(m, n, &pre.a);
         let (x, mu) = match self.run(&p_mat, &q, &a, &b, it)? {
             Run::Infeasible => return Ok(false),
-            Run::Solved { x, z } => polish(pre, y, &b, &x).unwrap_or((x, z)),
+            Run::Solved { x, z } => match polish(pre, y, &b, &x) {
+                Some(polished) => polished,
+                None if satisfies_rows(pre, &b, &x) => (x, z),
+                // "(Almost) solved" at a point outside the rows (it happens when contradictory
+                // rows are nearly parallel): no better than a stall.
+                None if slack == 0.0 => return Ok(false),
+                None => {
+                    return Err(QpError::Solver {
+                        status: "solved at a point that violates the rows".into(),
+                    })
+                }
+            },
             Run::Stalled { x, .. } if slack == 0.0 => match polish(pre, y, &b, &x) {
                 Some(polished) => polished,
                 None => return Ok(false),
@@ -292,6 +306,13 @@ impl ClarabelQp {
             }),
         }
     }
+}
+
+/// Whether `x` satisfies every unit row `ãᵢ x ≤ bᵢ` to [`UNPOLISHED_FEAS_TOL`].
+fn satisfies_rows(pre: &Prepared, b: &[f64], x: &[f64]) -> bool {
+    let x_norm = dot(x, x).sqrt();
+    (0..pre.m())
+        .all(|e| dot(pre.row(e), x) - b[e] <= UNPOLISHED_FEAS_TOL * (1.0 + b[e].abs() + x_norm))
 }
 
 /// Exact re-solve from Clarabel's point `x`: the rows with residual at most

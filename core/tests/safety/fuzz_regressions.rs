@@ -5,6 +5,7 @@ use dcbf_core::filter::FilterError;
 use dcbf_core::hocbf::HocbfError;
 use dcbf_core::policy::{Kind, ModelConfig, Policy, PolicyError};
 use dcbf_core::prelude::*;
+use dcbf_core::qp::QpError;
 use dcbf_core::scenario::{parse_scenarios, ScenarioError};
 use wasm_bindgen_test::wasm_bindgen_test;
 
@@ -89,4 +90,58 @@ fn filter_without_barriers_checks_u_and_the_bounds() {
     f.bounds = cs.bounds();
     f.filter(&x, &[0.0, 0.0], 0.0, &y).unwrap();
     assert_eq!(f.solution.status, QpStatus::Solved);
+}
+
+/// fuzz target `qp_layer`: hard rows that contradict each other (`Σŷ ≤ −1.1606` against
+/// `Σŷ ≥ −1.1186`, written with nearly parallel neighbours) made Clarabel stop "almost solved" at
+/// a point with `|ŷ| ≈ 10⁶`, no active set reproduced it, and `ClarabelQp` returned that point
+/// as `Solved` although it violates row 6 by 20. An unpolishable point that is not feasible is
+/// now treated like a stall: the relaxation decides, and finds the hard rows infeasible, as the
+/// dense solver does.
+#[wasm_bindgen_test(unsupported = test)]
+fn clarabel_does_not_report_an_infeasible_point_as_solved() {
+    let a = 8.352941176470587;
+    let c = -8.03921568627451;
+    #[rustfmt::skip]
+    let g = [
+        a, a, a,
+        a, a, a,
+        a, a, a,
+        -1.2565804531929494, -7.975432974746319, c,
+        -8.041657129777981, c, c,
+        c, -6.554818036163882, c,
+        -8.038605325398642, c, c,
+        c, c, c,
+    ];
+    let h = [
+        -9.694209201190203,
+        -9.694209201190203,
+        -9.694209201190203,
+        c,
+        c,
+        c,
+        c,
+        8.992294193942168,
+    ];
+    let mut kinds = [RowKind::Hard; 8];
+    kinds[1] = RowKind::Safety;
+    let p = QpProblem {
+        weights: &[9.18470588235294, 9.156003662165254, 9.18470588235294],
+        y: &[a, a, a],
+        g: &g,
+        h: &h,
+        kinds: &kinds,
+    };
+    let mut sol = QpSolution::new();
+    let dense = DenseQp::new().solve(&p, &mut sol);
+    assert!(
+        matches!(dense, Err(QpError::HardRowsInfeasible { .. })),
+        "{dense:?}"
+    );
+    let mut sol = QpSolution::new();
+    let clarabel = ClarabelQp::new().solve(&p, &mut sol);
+    assert!(
+        matches!(clarabel, Err(QpError::HardRowsInfeasible { .. })),
+        "{clarabel:?}: {sol:?}"
+    );
 }
