@@ -160,7 +160,7 @@ fn err(msg: impl std::fmt::Display) -> candle_core::Error {
 }
 
 /// Copies a 2-D CPU tensor's elements (any layout) into a row-major f64 vector.
-fn read_2d(s: &CpuStorage, l: &Layout, what: &str) -> Result<(usize, usize, Vec<f64>)> {
+pub(crate) fn read_2d(s: &CpuStorage, l: &Layout, what: &str) -> Result<(usize, usize, Vec<f64>)> {
     let (rows, cols) = match l.dims() {
         [r, c] => (*r, *c),
         d => candle_core::bail!("{what}: expected a 2-D tensor, got shape {d:?}"),
@@ -192,7 +192,7 @@ fn read_2d(s: &CpuStorage, l: &Layout, what: &str) -> Result<(usize, usize, Vec<
 }
 
 /// A tensor's values as a row-major f64 vector with its 2-D shape.
-fn tensor_2d(t: &Tensor, what: &str) -> Result<(usize, usize, Vec<f64>)> {
+pub(crate) fn tensor_2d(t: &Tensor, what: &str) -> Result<(usize, usize, Vec<f64>)> {
     let (r, c) = t.dims2().map_err(|e| err(format!("{what}: {e}")))?;
     let v = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
     Ok((r, c, v))

@@ -7,10 +7,11 @@
 //! Dtypes: computation is f64; each output or gradient has the dtype of the tensor it belongs
 //! to. CPU only.
 
-use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use dcbf_core::system::ControlSystem;
 use num_dual::DualSVec64;
+
+use super::barrier_op::{read_2d, tensor_2d};
 
 /// Largest `nx + nu` the backward pass handles (the width of its dual numbers).
 pub const MAX_VARS: usize = 8;
@@ -24,26 +25,13 @@ pub struct SystemOp<S> {
     pub system: S,
 }
 
+/// A 2-D tensor's values with `cols` columns, row-major, as f64.
 fn values(t: &Tensor, cols: usize, what: &str) -> Result<(usize, Vec<f64>)> {
-    let (b, c) = t.dims2()?;
+    let (b, c, v) = tensor_2d(t, &format!("system op: {what}"))?;
     if c != cols {
         candle_core::bail!("system op: {what} is [{b}, {c}], need [B, {cols}]");
     }
-    Ok((b, t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?))
-}
-
-fn storage_values(s: &CpuStorage, l: &Layout) -> Result<Vec<f64>> {
-    let t = match s {
-        CpuStorage::F64(v) => v.clone(),
-        CpuStorage::F32(v) => v.iter().map(|&x| f64::from(x)).collect(),
-        other => candle_core::bail!("system op: dtype {:?} not supported", other.dtype()),
-    };
-    let (rows, cols) = l.shape().dims2()?;
-    let (st, off) = (l.stride(), l.start_offset());
-    Ok((0..rows)
-        .flat_map(|r| (0..cols).map(move |c| (r, c)))
-        .map(|(r, c)| t[off + r * st[0] + c * st[1]])
-        .collect())
+    Ok((b, v))
 }
 
 impl<S: ControlSystem + Clone + Send + Sync + 'static> SystemOp<S> {
@@ -84,8 +72,8 @@ impl<S: ControlSystem + Clone + Send + Sync + 'static> CustomOp2 for SystemOp<S>
                 "system op: x is [{b}, {c1}] (need [B, {nx}]), u is [{b2}, {c2}] (need [B, {nu}])"
             );
         }
-        let x = storage_values(s1, l1)?;
-        let u = storage_values(s2, l2)?;
+        let (_, _, x) = read_2d(s1, l1, "system op x")?;
+        let (_, _, u) = read_2d(s2, l2, "system op u")?;
         let mut out = vec![0.0; b * nx];
         for i in 0..b {
             self.system.h(
@@ -146,7 +134,7 @@ impl<S: ControlSystem + Clone + Send + Sync + 'static> CustomOp2 for SystemOp<S>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
     use dcbf_core::system::Bicycle;
 
     #[test]
