@@ -212,6 +212,7 @@ fn model_period(c: &mut Criterion) {
             },
             method,
             controller,
+            safety: Default::default(),
         };
         // After one period the next observation is pending, so `advance` includes the cast.
         let setup = || {

@@ -67,6 +67,18 @@ impl<'a, Sys: ControlSystem, R: RowSource, Ref: Reference> Synthesized<'a, Sys, 
     }
 }
 
+impl<Sys: ControlSystem, R: RowSource, Ref: Reference> Synthesized<'_, Sys, R, Ref> {
+    /// Starts a control period at `(t, x, u)`: the reference takes its observation and the
+    /// filter's feasibility layer chooses its backup law.
+    pub fn begin_period(&mut self, t: f64, x: &[f64], u: &[f64]) -> Result<(), FilterError> {
+        self.reference.begin_period(t, x, u);
+        match self.filter.as_deref_mut() {
+            Some(f) => f.begin_period(x, u, t),
+            None => Ok(()),
+        }
+    }
+}
+
 impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_, Sys, R, Ref> {
     fn dim(&self) -> usize {
         self.system.nx() + self.system.nu()
@@ -173,7 +185,9 @@ where
         let t1 = grid.t0 + (k + 1) as f64 * grid.dt;
         {
             let (x, u) = z.split_at(nx);
-            model.reference.begin_period(t0, x, u);
+            model
+                .begin_period(t0, x, u)
+                .map_err(|error| EpisodeError::Filter { t: t0, error })?;
         }
         let mut audit = |t: f64, zs: &[f64]| {
             // The first sample of a period repeats the last of the previous one.

@@ -7,6 +7,7 @@
 //! answered with the relaxed solution (minimum slack on the dCBF rows, control bounds kept) and a
 //! status that says so.
 
+use crate::feasibility::{Feasibility, Gains};
 use crate::hocbf::{check_vec, DcbfRow, HocbfError, HocbfParams, RowSource};
 use crate::qp::{DenseQp, QpError, QpProblem, QpSolution, QpSolver, RowKind};
 use thiserror::Error;
@@ -40,6 +41,14 @@ impl From<QpError> for FilterError {
     fn from(e: QpError) -> Self {
         Self::Qp(e)
     }
+}
+
+/// The bicycle's `(x, u)` as arrays for the feasibility layer, checked.
+fn bicycle_point(x: &[f64], u: &[f64], t: f64) -> Result<([f64; 4], [f64; 2]), FilterError> {
+    check_vec("x", x, 4)?;
+    check_vec("u", u, 2)?;
+    check_vec("t", &[t], 1)?;
+    Ok(([x[0], x[1], x[2], x[3]], [u[0], u[1]]))
 }
 
 /// Box bounds `u_min ≤ u ≤ u_max` enforced as first-order CBFs on `u` with gain `k`.
@@ -92,7 +101,11 @@ impl ControlBounds {
     }
 }
 
-/// The safety filter: dCBF rows plus control-bound rows, solved by the exact dense QP.
+/// The safety filter: dCBF rows plus control-bound rows (plus, with [`Self::feasibility`], the
+/// certificate rows that keep the QP feasible), solved by the exact dense QP.
+///
+/// Rows, in order: one dCBF row per item of the row source, the four bound rows (`δ ≤, δ ≥,
+/// a ≤, a ≥`), then the feasibility rows.
 #[derive(Clone, Debug)]
 pub struct DcbfFilter<R> {
     /// Where the dCBF rows come from.
@@ -112,6 +125,13 @@ pub struct DcbfFilter<R> {
     pub last_rows: Vec<DcbfRow>,
     /// The QP solution of the last call.
     pub solution: QpSolution,
+    /// The feasibility layer (for the bicycle: 4 states, 2 controls): a backup law chosen at each
+    /// [`Self::begin_period`] and its certificate's rows; with it the dCBF rows use
+    /// `max(ϑp, ϑ_F)`.
+    pub feasibility: Option<Feasibility>,
+    /// The feasibility rows of the last call.
+    pub feasibility_rows: usize,
+    row_params: HocbfParams,
 }
 
 impl<R: RowSource> DcbfFilter<R> {
@@ -130,7 +150,37 @@ impl<R: RowSource> DcbfFilter<R> {
             row: DcbfRow::default(),
             last_rows: Vec::new(),
             solution: QpSolution::default(),
+            feasibility: None,
+            feasibility_rows: 0,
+            row_params: HocbfParams::new(Vec::new(), 1.0),
         }
+    }
+
+    /// With the feasibility layer `f`.
+    pub fn with_feasibility(mut self, f: Feasibility) -> Self {
+        self.feasibility = Some(f);
+        self
+    }
+
+    fn gains(&self) -> Gains {
+        let p = &self.params.p;
+        Gains {
+            p1: p.first().copied().unwrap_or(0.0),
+            p2: p.get(1).copied().unwrap_or(0.0),
+        }
+    }
+
+    /// Starts a control period at `(x, u, t)`: the feasibility layer chooses its backup law
+    /// (nothing to do without one).
+    pub fn begin_period(&mut self, x: &[f64], u: &[f64], t: f64) -> Result<(), FilterError> {
+        let gains = self.gains();
+        let Some(f) = self.feasibility.as_mut() else {
+            return Ok(());
+        };
+        let (xa, ua) = bicycle_point(x, u, t)?;
+        self.params.validate()?;
+        f.begin_period(&xa, &ua, t, gains);
+        Ok(())
     }
 
     /// Filters the reference `y` at `(x, u, t)`; the result is in [`Self::solution`] (`yhat` is
@@ -157,8 +207,13 @@ impl<R: RowSource> DcbfFilter<R> {
         self.h.clear();
         self.kinds.clear();
         self.last_rows.resize(nb, DcbfRow::default());
+        self.row_params.clone_from(&self.params);
+        if let Some(f) = &self.feasibility {
+            let floor = f.config.certificate.theta_floor;
+            self.row_params.theta_p = self.row_params.theta_p.max(floor);
+        }
         for k in 0..nb {
-            self.rows.row(k, &self.params, x, u, t, &mut self.row)?;
+            self.rows.row(k, &self.row_params, x, u, t, &mut self.row)?;
             // a·ŷ + c ≥ 0  ⇔  −a·ŷ ≤ c
             self.g.extend(self.row.a.iter().map(|a| -a));
             self.h.push(self.row.c);
@@ -167,6 +222,21 @@ impl<R: RowSource> DcbfFilter<R> {
         }
         self.bounds.append_rows(&u[..nu], &mut self.g, &mut self.h);
         self.kinds.extend((0..2 * nu).map(|_| RowKind::Hard));
+        self.feasibility_rows = 0;
+        let gains = self.gains();
+        if let Some(f) = self.feasibility.as_mut() {
+            let (xa, ua) = bicycle_point(x, u, t)?;
+            let l = f.wheelbase;
+            let xdot = [
+                xa[3] * libm::cos(xa[2]),
+                xa[3] * libm::sin(xa[2]),
+                xa[3] * libm::tan(ua[0]) / l,
+                ua[1],
+            ];
+            let n = f.append_rows(&xa, &ua, &xdot, t, gains, &mut self.g, &mut self.h);
+            self.kinds.extend((0..n).map(|_| RowKind::Safety));
+            self.feasibility_rows = n;
+        }
         let problem = QpProblem {
             weights: &self.weights,
             y,

@@ -22,6 +22,7 @@
 pub mod barrier;
 pub mod closed_loop;
 pub mod config;
+pub mod feasibility;
 pub mod filter;
 pub mod geometry;
 pub mod hocbf;
@@ -36,6 +37,7 @@ pub mod qp;
 pub mod real;
 pub mod reference;
 pub mod rng;
+pub mod safety;
 pub mod sampler;
 pub mod scenario;
 pub mod simulator;

@@ -14,8 +14,13 @@ pub struct Sample {
     pub u: [f64; 2],
     /// Centre of the first obstacle.
     pub obstacle: [f64; 2],
-    /// Smallest `b` over the obstacles.
+    /// Smallest `b` over the obstacles (the paper's disk around the ego's centre, in every
+    /// barrier mode).
     pub b: f64,
+    /// Smallest `b_q` over the barrier mode's items (the corners' for the footprint; `b` for
+    /// the disk).
+    #[serde(default)]
+    pub b_items: f64,
     /// Whether the filter's QP had to be relaxed at this state (always false without a filter).
     pub relaxed: bool,
     /// The relaxation's slack (0 when solved).
@@ -29,6 +34,13 @@ pub struct Sample {
 pub struct EpisodeMetrics {
     /// Smallest `b` over every sample, m².
     pub min_b: f64,
+    /// Smallest `b_q` of the barrier mode's items over every sample, m² (= `min_b` for the disk).
+    #[serde(default)]
+    pub min_b_items: f64,
+    /// Control periods that began with no backup law certifying the state (0 from a start in
+    /// the guarantee's set, up to the integrator's error).
+    #[serde(default)]
+    pub uncertified_periods: usize,
     /// When, s.
     pub min_b_time: f64,
     /// Whether the ego's and an obstacle's true rectangles overlapped at any sample.
@@ -119,6 +131,8 @@ impl EpisodeMetrics {
     ) -> Self {
         let mut m = Self {
             min_b: f64::INFINITY,
+            min_b_items: f64::INFINITY,
+            uncertified_periods: 0,
             min_b_time: 0.0,
             collided: false,
             relaxed_samples: 0,
@@ -137,6 +151,7 @@ impl EpisodeMetrics {
                 m.min_b = s.b;
                 m.min_b_time = s.t;
             }
+            m.min_b_items = m.min_b_items.min(s.b_items);
             let ego_rect = Rect {
                 cx: s.x[0],
                 cy: s.x[1],
@@ -212,6 +227,8 @@ mod tests {
     fn set_metrics_follow_the_papers_definitions() {
         let ep = |min_b: f64, collided: bool| EpisodeMetrics {
             min_b,
+            min_b_items: min_b,
+            uncertified_periods: 0,
             min_b_time: 0.0,
             collided,
             relaxed_samples: 0,

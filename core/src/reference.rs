@@ -61,6 +61,36 @@ impl Reference for AdversarialReference {
     }
 }
 
+/// Saturates the steering to one side and the throttle: `y = gain · (side · δ_max − δ, a_max − a)`,
+/// a rate far above what the bounds allow (the stress suite's "steering-saturating" reference).
+#[derive(Clone, Debug)]
+pub struct SaturatingReference {
+    /// `+1` steers left, `−1` right.
+    pub side: f64,
+    /// Control bounds `(δ_max, a_max)`.
+    pub u_max: [f64; 2],
+    /// Rate gain, 1/s (10).
+    pub gain: f64,
+}
+
+impl SaturatingReference {
+    /// Steering to `side` (`±1`) within the bounds `u_max`.
+    pub fn new(side: f64, u_max: [f64; 2]) -> Self {
+        Self {
+            side,
+            u_max,
+            gain: 10.0,
+        }
+    }
+}
+
+impl Reference for SaturatingReference {
+    fn y(&mut self, _t: f64, _x: &[f64], u: &[f64], out: &mut [f64]) {
+        out[0] = self.gain * (self.side * self.u_max[0] - u[0]);
+        out[1] = self.gain * (self.u_max[1] - u[1]);
+    }
+}
+
 /// Seeded noise: a fresh uniform `y ∈ [−scale, scale]` each period, held over the period.
 #[derive(Clone, Debug)]
 pub struct RandomReference {

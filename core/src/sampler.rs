@@ -4,6 +4,7 @@ use crate::config::CaseStudy;
 use crate::hocbf::{BicycleDisk, DcbfRow, RowSource};
 use crate::obstacle::Obstacle;
 use crate::rng::SimRng;
+use crate::safety::Safety;
 
 /// One initial condition: the ego's state and controls and the preceding vehicle.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,6 +33,8 @@ pub struct StartSampler {
     pub v0: (f64, f64),
     /// Draws before giving up on finding a safe start (10 000).
     pub max_draws: usize,
+    /// The start set the draws are kept in (the default: the disk with the feasibility layer).
+    pub safety: Safety,
 }
 
 impl Default for StartSampler {
@@ -43,12 +46,14 @@ impl Default for StartSampler {
             v: (15.0, 25.0),
             v0: (8.0, 12.0),
             max_draws: 10_000,
+            safety: Safety::default(),
         }
     }
 }
 
-/// The guarantee's preconditions for the case study's disk around `obstacle` at `t = 0`:
-/// `b > 0`, `ψ1 ≥ 0`, `ψ2(x, u) ≥ 0`; the reason names the first that fails.
+/// The chain's preconditions for the case study's disk around `obstacle` at `t = 0`:
+/// `b > 0`, `ψ1 ≥ 0`, `ψ2(x, u) ≥ 0`; the reason names the first that fails. (The full start
+/// set, with the footprint and the feasibility certificate, is [`CaseStudy::check_start`].)
 ///
 /// The chain and the dCBF row must also be finite: finite but huge coordinates (`px = -1e300`)
 /// overflow `b` to `+∞`, which would "meet" `b > 0` while every QP built from the row fails.
@@ -91,8 +96,8 @@ pub fn meets_preconditions(cs: &CaseStudy, x: &[f64; 4], u: &[f64; 2], obstacle:
 }
 
 impl StartSampler {
-    /// Draws one start from `rng`, rejecting any that violates the preconditions; `None` if
-    /// `max_draws` draws found none.
+    /// Draws one start from `rng`, rejecting any outside the start set of [`Self::safety`];
+    /// `None` if `max_draws` draws found none.
     pub fn sample(&self, cs: &CaseStudy, rng: &mut SimRng) -> Option<Start> {
         for _ in 0..self.max_draws {
             let gap = rng.uniform(self.gap.0, self.gap.1);
@@ -103,7 +108,10 @@ impl StartSampler {
             let obstacle = cs.obstacle(0.0, 0.0, v0);
             let x = [gap, py, theta, v];
             let u = [0.0, 0.0];
-            if meets_preconditions(cs, &x, &u, obstacle) {
+            if cs
+                .check_start(&self.safety, &x, &u, &[obstacle], cs.p)
+                .is_ok()
+            {
                 return Some(Start { x, u, obstacle });
             }
         }

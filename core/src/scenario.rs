@@ -8,11 +8,13 @@
 //! `obstacle.y` is its lane centre and `x` its centre at `t = 0`. Optional fields take the case
 //! study's defaults (`theta = 0`, `v = v_des`, `delta = a = 0`, obstacle at the origin with speed
 //! `v0`, `seed` = the entry's index); unknown fields are an error. Every entry is checked — finite
-//! numbers, and the guarantee's preconditions `b > 0`, `ψ1 ≥ 0`, `ψ2 ≥ 0` at `t = 0` — before
-//! anything runs, and an invalid entry is reported with its index and the reason.
+//! numbers, and the guarantee's start set at `t = 0` ([`crate::safety`]: the chain `b > 0`,
+//! `ψ1 ≥ 0`, `ψ2 ≥ 0` of every item, and a backup manoeuvre that certifies the QP's feasibility)
+//! — before anything runs, and an invalid entry is reported with its index and the reason.
 
 use crate::config::CaseStudy;
-use crate::sampler::{check_preconditions, Start};
+use crate::safety::Safety;
+use crate::sampler::Start;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -161,8 +163,19 @@ impl ScenarioSpec {
         }
     }
 
-    /// Applies the defaults and checks the entry (`index` is its place in the file).
+    /// Applies the defaults and checks the entry (`index` is its place in the file) against the
+    /// default [`Safety`] (the disk with the feasibility layer).
     pub fn resolve(&self, cs: &CaseStudy, index: usize) -> Result<Scenario, ScenarioError> {
+        self.resolve_with(cs, &Safety::default(), index)
+    }
+
+    /// Applies the defaults and checks the entry against the start set of `safety`.
+    pub fn resolve_with(
+        &self,
+        cs: &CaseStudy,
+        safety: &Safety,
+        index: usize,
+    ) -> Result<Scenario, ScenarioError> {
         let entry = |reason: String| ScenarioError::Entry { index, reason };
         let e = &self.ego;
         let o = &self.obstacle;
@@ -213,15 +226,11 @@ impl ScenarioSpec {
             }
             extra.push(cs.obstacle(x0, e.y.unwrap_or(0.0), e.v.unwrap_or(cs.obstacle_speed)));
         }
-        for (j, o) in std::iter::once(&obstacle).chain(&extra).enumerate() {
-            let which = if j == 0 {
-                String::new()
-            } else {
-                format!(" (obstacle {j})")
-            };
-            check_preconditions(cs, &x, &u, *o)
-                .map_err(|reason| entry(format!("{reason}{which}")))?;
-        }
+        let all: Vec<_> = std::iter::once(obstacle)
+            .chain(extra.iter().copied())
+            .collect();
+        cs.check_start(safety, &x, &u, &all, cs.p)
+            .map_err(|e| entry(e.to_string()))?;
         Ok(Scenario {
             start: Start { x, u, obstacle },
             seed: self.seed.unwrap_or(index as u64),
@@ -230,14 +239,26 @@ impl ScenarioSpec {
     }
 }
 
-/// Parses and validates a whole scenario file; the first invalid entry rejects it.
+/// Parses and validates a whole scenario file against the default [`Safety`]; the first invalid
+/// entry rejects it.
 pub fn parse_scenarios(bytes: &[u8], cs: &CaseStudy) -> Result<Vec<Scenario>, ScenarioError> {
+    parse_scenarios_with(bytes, cs, &Safety::default())
+}
+
+/// The entries of a scenario file, each parsed and checked against `safety` on its own (so that
+/// a caller can skip the invalid ones); a malformed file is an error.
+pub fn parse_scenario_entries(
+    bytes: &[u8],
+    cs: &CaseStudy,
+    safety: &Safety,
+) -> Result<Vec<Result<Scenario, ScenarioError>>, ScenarioError> {
     let file: File =
         serde_json::from_slice(bytes).map_err(|e| ScenarioError::Json(e.to_string()))?;
     if file.scenarios.is_empty() {
         return Err(ScenarioError::Empty);
     }
-    file.scenarios
+    Ok(file
+        .scenarios
         .into_iter()
         .enumerate()
         .map(|(index, value)| {
@@ -246,8 +267,20 @@ pub fn parse_scenarios(bytes: &[u8], cs: &CaseStudy) -> Result<Vec<Scenario>, Sc
                     index,
                     reason: e.to_string(),
                 })?;
-            spec.resolve(cs, index)
+            spec.resolve_with(cs, safety, index)
         })
+        .collect())
+}
+
+/// Parses and validates a whole scenario file against `safety`; the first invalid entry
+/// rejects it.
+pub fn parse_scenarios_with(
+    bytes: &[u8],
+    cs: &CaseStudy,
+    safety: &Safety,
+) -> Result<Vec<Scenario>, ScenarioError> {
+    parse_scenario_entries(bytes, cs, safety)?
+        .into_iter()
         .collect()
 }
 

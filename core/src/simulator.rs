@@ -11,7 +11,7 @@ use crate::closed_loop::{EpisodeError, Synthesized};
 use crate::config::CaseStudy;
 use crate::filter::DcbfFilter;
 use crate::geometry::Rect;
-use crate::hocbf::BicycleDisk;
+use crate::hocbf::BicycleItems;
 use crate::integrator::{IntegrateError, Integrator, Method, Stats};
 use crate::lidar::{Lidar, LidarConfig, LidarError};
 use crate::metrics::{EgoShape, EpisodeMetrics, Sample};
@@ -19,8 +19,11 @@ use crate::nmpc::{Nmpc, NmpcConfig, NmpcError, NmpcStatus};
 use crate::obstacle::Obstacle;
 use crate::policy::{Policy, PolicyError};
 use crate::qp::QpStatus;
-use crate::reference::{AdversarialReference, RandomReference, Reference, ZeroReference};
+use crate::reference::{
+    AdversarialReference, RandomReference, Reference, SaturatingReference, ZeroReference,
+};
 use crate::rng::SimRng;
+use crate::safety::Safety;
 use crate::scenario::Scenario;
 use thiserror::Error;
 
@@ -68,6 +71,8 @@ pub enum ReferenceSpec {
     Adversarial,
     /// Seeded noise, held over each period (the scenario's seed).
     Random,
+    /// Full steering to one side (`+1` left, `−1` right) and full throttle.
+    Saturating(f64),
     /// `y = 0`.
     Zero,
 }
@@ -83,6 +88,8 @@ pub struct SimConfig {
     pub method: Method,
     /// Neural ODE or dCBF.
     pub controller: Controller,
+    /// The dCBF's barrier mode and feasibility layer.
+    pub safety: Safety,
 }
 
 /// A trained policy as a reference: the LiDAR block of its input is held over the period.
@@ -98,6 +105,7 @@ enum SimReference {
     Policy(PolicyReference),
     Adversarial(AdversarialReference),
     Random(Box<RandomReference>),
+    Saturating(SaturatingReference),
     Zero(ZeroReference),
 }
 
@@ -107,6 +115,7 @@ impl Reference for SimReference {
             Self::Policy(_) => {}
             Self::Adversarial(r) => r.begin_period(t, x, u),
             Self::Random(r) => r.begin_period(t, x, u),
+            Self::Saturating(r) => r.begin_period(t, x, u),
             Self::Zero(r) => r.begin_period(t, x, u),
         }
     }
@@ -129,6 +138,7 @@ impl Reference for SimReference {
             }
             Self::Adversarial(r) => r.y(t, x, u, out),
             Self::Random(r) => r.y(t, x, u, out),
+            Self::Saturating(r) => r.y(t, x, u, out),
             Self::Zero(r) => r.y(t, x, u, out),
         }
     }
@@ -146,7 +156,7 @@ impl Reference for SimReference {
 pub struct Simulation {
     cfg: SimConfig,
     obstacles: Vec<Obstacle>,
-    filter: DcbfFilter<BicycleDisk>,
+    filter: DcbfFilter<BicycleItems>,
     integrator: Integrator,
     lidar: Lidar,
     reference: SimReference,
@@ -182,12 +192,7 @@ impl Simulation {
             .map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
         let obstacles = scenario.obstacles();
         let cs = &cfg.case;
-        let disks = obstacles.iter().map(|o| cs.disk(*o)).collect();
-        let mut filter = DcbfFilter::new(
-            BicycleDisk::new(cs.bicycle(), disks),
-            cs.bounds(),
-            cs.params(),
-        );
+        let mut filter = cs.safety_filter(&cfg.safety, &obstacles);
         let reference = match reference {
             ReferenceSpec::Policy(policy) => {
                 let want = cfg.lidar.rays + 4;
@@ -213,6 +218,10 @@ impl Simulation {
                 scenario.seed ^ REFERENCE_STREAM,
                 vec![2.0, 10.0],
             ))),
+            ReferenceSpec::Saturating(side) => SimReference::Saturating(SaturatingReference::new(
+                side,
+                [cs.delta_max, cs.accel_max],
+            )),
             ReferenceSpec::Zero => SimReference::Zero(ZeroReference),
         };
         let nmpc = match &cfg.controller {
@@ -340,6 +349,11 @@ impl Simulation {
         {
             let (x, u) = self.z.split_at(4);
             self.reference.begin_period(t0, x, u);
+            if self.cfg.controller == Controller::Dcbf {
+                self.filter
+                    .begin_period(x, u, t0)
+                    .map_err(|error| SimError::Episode(EpisodeError::Filter { t: t0, error }))?;
+            }
         }
         if let Some(nmpc) = self.nmpc.as_deref_mut() {
             let x = [self.z[0], self.z[1], self.z[2], self.z[3]];
@@ -447,16 +461,29 @@ impl Simulation {
                 .fold(0, |m, (i, _)| m | (1u32 << i.min(31)));
         }
         let (ox, oy) = self.obstacles[0].centre_at(t);
+        let b_items = self
+            .filter
+            .rows
+            .items
+            .iter()
+            .map(|it| it.b(x, t))
+            .fold(f64::INFINITY, f64::min);
         Ok(Sample {
             t,
             x: [x[0], x[1], x[2], x[3]],
             u: [u[0], u[1]],
             obstacle: [ox, oy],
             b,
+            b_items,
             relaxed,
             slack,
             active,
         })
+    }
+
+    /// The dCBF's safety filter (its rows, last QP and feasibility layer).
+    pub fn filter(&self) -> &DcbfFilter<BicycleItems> {
+        &self.filter
     }
 
     /// NMPC steps that fell back to the shifted previous plan.
@@ -481,6 +508,11 @@ impl Simulation {
             step_times,
         );
         m.fallbacks = self.fallbacks;
+        m.uncertified_periods = self
+            .filter
+            .feasibility
+            .as_ref()
+            .map_or(0, |f| f.uncertified_periods);
         m
     }
 
@@ -582,11 +614,19 @@ impl Simulation {
             .ok_or_else(|| SimError::Config(format!("no obstacle {index} (there are {n})")))
     }
 
-    /// The filter's disks follow the obstacles, and the observation is cast again.
+    /// The filter's items follow the obstacles (the feasibility layer chooses its law afresh at
+    /// the next period), and the observation is cast again.
     fn scene_changed(&mut self) -> Result<(), SimError> {
-        for (disk, o) in self.filter.rows.disks.iter_mut().zip(&self.obstacles) {
-            disk.obstacle = *o;
+        let items = self
+            .cfg
+            .safety
+            .barrier
+            .items(&self.cfg.case, &self.obstacles);
+        if let Some(f) = self.filter.feasibility.as_mut() {
+            f.items.clone_from(&items);
+            f.reset();
         }
+        self.filter.rows.items = items;
         self.observe()
     }
 }
@@ -625,6 +665,7 @@ mod tests {
                 },
                 method: Method::SAFE_FIXED,
                 controller,
+                safety: Default::default(),
             },
             &Scenario::new(start, 7),
             ReferenceSpec::Random,

@@ -213,7 +213,7 @@ fn invalid_scenario_entries_are_rejected_before_anything_runs() {
         (
             r#"{"scenarios": [{"ego": {"px": -40, "py": 0}, "extra_obstacles": [{"x": -30}]}]}"#
                 .to_string(),
-            "(obstacle 1)",
+            "for obstacle 1, centre",
         ),
     ];
     for (i, (text, expected)) in cases.iter().enumerate() {

@@ -104,6 +104,7 @@ mod tests {
             },
             method: Method::SAFE_FIXED,
             controller: Controller::Dcbf,
+            safety: Default::default(),
         };
         let mut sim =
             Simulation::new(cfg, &Scenario::new(start, 9), ReferenceSpec::Random).unwrap();

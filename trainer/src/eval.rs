@@ -141,6 +141,7 @@ fn samples_of(rows: &[Row]) -> Vec<Sample> {
                 u: [v[5], v[6]],
                 obstacle: [v[7], v[8]],
                 b: v[9],
+                b_items: v[9],
                 relaxed: false,
                 slack: 0.0,
                 active: 0,
@@ -601,6 +602,7 @@ pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 lidar: lidar.clone(),
                 method,
                 controller: controller.clone(),
+                safety: Default::default(),
             };
             plan.push((name, c, cfg, Source::load(&reference)?));
         }

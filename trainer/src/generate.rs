@@ -116,6 +116,7 @@ fn expert_config(steps: usize, horizon: usize) -> anyhow::Result<SimConfig> {
         lidar: LidarConfig::default(),
         method: Method::Dopri5(Dopri5Options::default()),
         controller: Controller::Nmpc(nmpc),
+        safety: Default::default(),
     })
 }
 

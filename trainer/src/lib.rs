@@ -22,8 +22,65 @@ pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 pub use soak::SoakArgs;
 pub use train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use dcbf_core::feasibility::FeasibilityConfig;
+use dcbf_core::hocbf::BarrierMode;
+use dcbf_core::safety::Safety;
 use std::io::Write;
+
+/// `--barrier`: which part of the ego the dCBF rows keep out of the obstacles' disks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum BarrierArg {
+    /// The paper's: the ego's centre outside the disk.
+    #[default]
+    Disk,
+    /// The ego's true rectangle: its four corners outside a disk enlarged to cover the edges.
+    Footprint,
+}
+
+impl BarrierArg {
+    /// The core's mode.
+    pub fn mode(self) -> BarrierMode {
+        match self {
+            Self::Disk => BarrierMode::Disk,
+            Self::Footprint => BarrierMode::Footprint,
+        }
+    }
+}
+
+/// `--feasibility`: whether the QP gets the backup manoeuvres' certificate rows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum FeasibilityArg {
+    /// The certificate rows keep the QP feasible from every start in the guarantee's set.
+    #[default]
+    On,
+    /// The paper's QP: dCBF rows and control-bound rows only (may become infeasible).
+    Off,
+}
+
+/// The safety options shared by the subcommands that run the dCBF filter.
+#[derive(Clone, Copy, Debug, Default, Args)]
+pub struct SafetyArgs {
+    /// Barrier mode of the dCBF rows: disk (the paper's) or footprint (the car's rectangle).
+    #[arg(long, value_enum, default_value = "disk")]
+    pub barrier: BarrierArg,
+    /// Feasibility rows of the backup manoeuvres (on), or the paper's QP alone (off).
+    #[arg(long, value_enum, default_value = "on")]
+    pub feasibility: FeasibilityArg,
+}
+
+impl SafetyArgs {
+    /// The core's setting.
+    pub fn safety(&self) -> Safety {
+        Safety {
+            barrier: self.barrier.mode(),
+            feasibility: match self.feasibility {
+                FeasibilityArg::On => Some(FeasibilityConfig::default()),
+                FeasibilityArg::Off => None,
+            },
+        }
+    }
+}
 
 /// Safe neural control for non-affine systems: differentiable high-order CBFs.
 #[derive(Debug, Parser)]

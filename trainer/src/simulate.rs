@@ -232,6 +232,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             ControllerKind::Dcbf => Controller::Dcbf,
             ControllerKind::Nmpc => Controller::Nmpc(NmpcConfig::default()),
         },
+        safety: Default::default(),
     };
     prepare_output_dir(&args.out, args.force)?;
     let name = args.controller.name();

@@ -173,6 +173,7 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 },
                 method: cell.method,
                 controller: Controller::Dcbf,
+                safety: Default::default(),
             };
             let mut sim = Simulation::new(cfg, &scenario, reference)?;
             sim.run().with_context(|| format!("cell {c} episode {i}"))?;

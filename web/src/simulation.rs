@@ -94,6 +94,7 @@ impl Car {
             },
             method: scene.method,
             controller,
+            safety: Default::default(),
         };
         let sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
         let mut car = Self {

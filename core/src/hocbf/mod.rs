@@ -16,6 +16,7 @@
 mod bicycle;
 mod error;
 mod generic;
+mod items;
 mod params;
 mod row;
 
@@ -23,5 +24,8 @@ pub use bicycle::BicycleDisk;
 pub(crate) use error::check_vec;
 pub use error::HocbfError;
 pub use generic::{relative_degree, GenericHocbf};
+pub use items::{
+    footprint_radius, item_chain, BarrierMode, BicycleItems, Item, ItemBarrier, ItemChain,
+};
 pub use params::HocbfParams;
 pub use row::{DcbfRow, DcbfRowGrad, RowSource};

@@ -99,9 +99,23 @@ pub struct ModelConfig {
     /// HOCBF class-K gains; omitted means `[2, 2]`.
     #[serde(default)]
     pub gains: Gains,
+    /// The barrier mode the model was trained with: `"disk"` (omitted: the paper's) or
+    /// `"footprint"`. A model may be run in the other mode (its rows are the runner's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub barrier: Option<String>,
     /// Free-form metadata recorded by the trainer (solver, seed, data hash); never checked.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub training: Option<serde_json::Value>,
+}
+
+impl ModelConfig {
+    /// The barrier mode recorded in the file (the disk when omitted).
+    pub fn barrier_mode(&self) -> crate::hocbf::BarrierMode {
+        self.barrier
+            .as_deref()
+            .and_then(crate::hocbf::BarrierMode::parse)
+            .unwrap_or_default()
+    }
 }
 
 fn config_err(field: impl Into<String>, reason: impl Into<String>) -> PolicyError {
@@ -221,6 +235,14 @@ impl ModelConfig {
             check_len("output_scale", scale.len(), last, "the output width")?;
             check_values("output_scale", scale, false)?;
         }
+        if let Some(b) = &self.barrier {
+            if crate::hocbf::BarrierMode::parse(b).is_none() {
+                return Err(config_err(
+                    "barrier",
+                    format!("'{b}' is not a barrier mode (disk or footprint)"),
+                ));
+            }
+        }
         match self.theta_p {
             ThetaP::Head { min } => {
                 if !(min.is_finite() && min >= 0.0) {
@@ -276,6 +298,7 @@ impl ModelConfig {
                 Kind::Node => ThetaP::default(),
             },
             gains: Gains::default(),
+            barrier: None,
             training: None,
         }
     }

@@ -438,3 +438,57 @@ fn bad_input_is_a_typed_error() {
         );
     }
 }
+
+/// The footprint's corner rows (relative degree 1, hand-derived) and the centre row equal the
+/// generic chain's for the same point, values and gradients, at random points.
+#[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
+fn item_rows_equal_the_generic_chain() {
+    use dcbf_core::hocbf::{BarrierMode, BicycleItems, ItemBarrier};
+    let cs = CaseStudy::default();
+    let mut rng = SimRng::new(41);
+    for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+        for _ in 0..50 {
+            let (x, u, obstacle, t) = random_point(&mut rng);
+            let params = random_params(&mut rng);
+            let fast = BicycleItems::new(&cs, mode, &[obstacle]);
+            for (k, item) in fast.items.iter().enumerate() {
+                let m = item.order();
+                let generic = GenericHocbf::new(Bicycle::default(), vec![ItemBarrier(*item)]);
+                let gp = HocbfParams::new(params.p[..m].to_vec(), params.theta_p);
+                let (mut rf, mut rg) = (DcbfRow::default(), DcbfRow::default());
+                let (mut gf, mut gg) = (DcbfRowGrad::default(), DcbfRowGrad::default());
+                fast.row_with_grad(k, &params, &x, &u, t, &mut rf, &mut gf)
+                    .unwrap();
+                generic
+                    .row_with_grad(0, &gp, &x, &u, t, &mut rg, &mut gg)
+                    .unwrap();
+                assert_eq!(rf.psi.len(), m + 1);
+                for (a, b) in rf.psi.iter().zip(&rg.psi) {
+                    assert!(close(*a, *b, 1e-10), "{mode:?} psi {a} vs {b}");
+                }
+                for (a, b) in rf.a.iter().zip(&rg.a).chain([(&rf.c, &rg.c)]) {
+                    assert!(close(*a, *b, 1e-10), "{mode:?} row {a} vs {b}");
+                }
+                // Generic gradients are over (x, u, p1..pm, ϑ); the fast path's over (x, u, p1, p2, ϑ).
+                let map = |j: usize| if j < 6 + m { j } else { 8 };
+                for j in 0..gg.n_vars {
+                    let jf = map(j);
+                    assert!(close(gf.dc[jf], gg.dc[j], 1e-9), "{mode:?} dc[{j}]");
+                    for kk in 0..2 {
+                        assert!(
+                            close(gf.da[kk * 9 + jf], gg.da[kk * gg.n_vars + j], 1e-9),
+                            "{mode:?} da[{kk}][{j}]"
+                        );
+                    }
+                }
+                if m == 1 {
+                    assert_eq!(
+                        rf.a[1], 0.0,
+                        "the acceleration reaches a corner one order later"
+                    );
+                    assert_eq!(gf.dc[7], 0.0);
+                }
+            }
+        }
+    }
+}

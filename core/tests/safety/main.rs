@@ -3,6 +3,7 @@
 
 mod closed_loop;
 mod common;
+mod feasibility;
 mod fuzz_regressions;
 mod hocbf;
 mod integrator;

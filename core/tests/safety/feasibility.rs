@@ -1,0 +1,241 @@
+//! The feasibility certificate: the backup laws' motion against their ODE, the certificate
+//! growing along its own law, its rows satisfied by the law's rate, and the rows' derivatives
+//! against finite differences.
+
+use dcbf_core::feasibility::{
+    default_library, item_scale, Certificate, CertificateTuning, Feasibility, FeasibilityConfig,
+    Found, Gains, LawTuning, Rollout,
+};
+use dcbf_core::hocbf::{BarrierMode, Item};
+use dcbf_core::prelude::*;
+use dcbf_core::rng::SimRng;
+use wasm_bindgen_test::wasm_bindgen_test;
+
+fn gains() -> Gains {
+    Gains { p1: 2.0, p2: 2.0 }
+}
+
+/// A random state around an obstacle at the origin, and the obstacle.
+fn random_state(rng: &mut SimRng) -> ([f64; 4], [f64; 2], Obstacle) {
+    let x = [
+        rng.uniform(-45.0, 15.0),
+        rng.uniform(-2.0, 7.0),
+        rng.uniform(-0.4, 0.4),
+        rng.uniform(4.0, 26.0),
+    ];
+    let u = [rng.uniform(-0.45, 0.45), rng.uniform(-3.5, 3.5)];
+    (x, u, Obstacle::new(0.0, 0.0, rng.uniform(6.0, 14.0)))
+}
+
+/// The rollout solves its ODE: `ṗ = v (cos θ, sin θ)`, `θ̇ = v tan δ / l`, `v̇ = a`, `u̇ = ν`
+/// (central differences at random times, away from the law's switches).
+#[wasm_bindgen_test(unsupported = test)]
+fn rollouts_solve_the_closed_loop_ode() {
+    let cs = CaseStudy::default();
+    let bounds = cs.bounds();
+    let mut rng = SimRng::new(5);
+    for _ in 0..200 {
+        let (x, u, o) = random_state(&mut rng);
+        for spec in default_library() {
+            let law = spec.resolve(&LawTuning::default(), &bounds, x[3], u, &[o]);
+            let r = Rollout::new(law, cs.wheelbase, x, u);
+            let p0 = r.at(&0.0);
+            for i in 0..4 {
+                assert!((p0.x[i] - x[i]).abs() < 1e-12 * (1.0 + x[i].abs()));
+            }
+            assert!((p0.u[0] - u[0]).abs() < 1e-12 && (p0.u[1] - u[1]).abs() < 1e-12);
+            // The rate stays inside the bound rows' box, strictly.
+            for tau in [0.0, 0.3, 1.0, 2.5, 6.0] {
+                let p = r.at(&tau);
+                for i in 0..2 {
+                    let (lo, hi) = bounds.enforced(i);
+                    let (dlo, dhi) = (-bounds.gain * (p.u[i] - lo), bounds.gain * (hi - p.u[i]));
+                    assert!(
+                        p.nu[i] > dlo && p.nu[i] < dhi,
+                        "{spec:?} τ={tau} {i}: {p:?}"
+                    );
+                }
+            }
+            let h = 1e-5;
+            for _ in 0..6 {
+                let tau = rng.uniform(0.0, 8.0);
+                let near = |t: f64| (t - tau).abs() < 3.0 * h;
+                if near(*r.t_steer_band()) || near(*r.t_steer_end()) || near(*r.t_speed_band()) {
+                    continue;
+                }
+                let (m, p, c) = (r.at(&(tau - h)), r.at(&(tau + h)), r.at(&tau));
+                let d = |i: usize| (p.x[i] - m.x[i]) / (2.0 * h);
+                let v = c.x[3];
+                let want = [
+                    v * c.x[2].cos(),
+                    v * c.x[2].sin(),
+                    v * c.u[0].tan() / cs.wheelbase,
+                    c.u[1],
+                ];
+                for i in 0..4 {
+                    assert!(
+                        (d(i) - want[i]).abs() < 1e-5 * (1.0 + want[i].abs()),
+                        "{} τ={tau} x[{i}]: {} vs {}",
+                        spec.name,
+                        d(i),
+                        want[i]
+                    );
+                }
+                for i in 0..2 {
+                    let du = (p.u[i] - m.u[i]) / (2.0 * h);
+                    assert!((du - c.nu[i]).abs() < 1e-6 * (1.0 + du.abs()), "u[{i}]");
+                }
+            }
+        }
+    }
+}
+
+fn certificate<'a>(items: &'a [Item], law: dcbf_core::feasibility::BackupLaw) -> Certificate<'a> {
+    Certificate {
+        law,
+        wheelbase: 2.5,
+        items,
+        gains: gains(),
+        tuning: CertificateTuning::default(),
+    }
+}
+
+fn infimum(found: &[Found]) -> f64 {
+    found.iter().map(|f| f.value).fold(f64::INFINITY, f64::min)
+}
+
+/// Along its own law the certificate does not decrease (it grows by the margin's growth), for
+/// both barrier modes: the heart of the feasibility argument.
+#[wasm_bindgen_test(unsupported = test)]
+fn certificates_grow_along_their_law() {
+    let cs = CaseStudy::default();
+    let bounds = cs.bounds();
+    let mut rng = SimRng::new(9);
+    let mut checked = 0;
+    for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+        for _ in 0..150 {
+            let (x, u, o) = random_state(&mut rng);
+            let items = mode.items(&cs, &[o]);
+            for spec in default_library() {
+                let law = spec.resolve(&LawTuning::default(), &bounds, x[3], u, &[o]);
+                let cert = certificate(&items, law);
+                let r = cert.rollout(&x, &u);
+                let mut found = Vec::new();
+                for item in &items {
+                    cert.scan(&r, item, 0.0, &mut found);
+                    let h0 = infimum(&found);
+                    if !(h0.is_finite() && h0 > -1e6) {
+                        continue;
+                    }
+                    for s in [0.05, 0.3, 1.0] {
+                        let p = r.at(&s.into());
+                        let x1 = p.x.map(|v| v.re);
+                        let u1 = p.u.map(|v| v.re);
+                        let r1 = cert.rollout(&x1, &u1);
+                        cert.scan(&r1, item, s, &mut found);
+                        let h1 = infimum(&found);
+                        // The scan's grid may miss a minimum shallower than this (the margin's growth absorbs
+                        // it: see `CertificateTuning::margin_rate`).
+                        let tol = 1e-4 * item_scale(item);
+                        assert!(
+                            h1 >= h0 - tol,
+                            "{mode:?} {}: h fell from {h0} to {h1} after {s} s",
+                            spec.name
+                        );
+                        checked += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert!(checked > 1000, "{checked}");
+}
+
+/// The rows of the certificate hold at the backup law's own rate, with room, wherever the
+/// certificate is non-negative; and their coefficients are the derivatives of the candidates'
+/// values (central differences of `g` in `δ`, `a` and along `(h(x, u), t)`).
+#[wasm_bindgen_test(unsupported = test)]
+fn rows_hold_at_the_law_and_match_finite_differences() {
+    let cs = CaseStudy::default();
+    let bounds = cs.bounds();
+    let bicycle = cs.bicycle();
+    let mut rng = SimRng::new(17);
+    let mut rows = 0;
+    for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+        for _ in 0..120 {
+            let (x, u, o) = random_state(&mut rng);
+            let t = rng.uniform(0.0, 2.0);
+            let items = mode.items(&cs, &[o]);
+            let mut xdot = [0.0; 4];
+            bicycle.h(&x, &u, &mut xdot);
+            for spec in default_library() {
+                let law = spec.resolve(&LawTuning::default(), &bounds, x[3], u, &[o]);
+                let cert = certificate(&items, law);
+                let r = cert.rollout(&x, &u);
+                let nu = r.at(&0.0.into()).nu.map(|v| v.re);
+                let mut found = Vec::new();
+                for item in &items {
+                    cert.scan(&r, item, t, &mut found);
+                    let h = infimum(&found);
+                    for f in found.iter().filter(|f| f.value > -1e6) {
+                        let (a, c) = cert.row(item, &x, &u, &xdot, t, f);
+                        let at_law = a[0] * nu[0] + a[1] * nu[1] + c;
+                        if h >= 0.0 && f.value <= h + 1e-9 {
+                            assert!(
+                                at_law >= 0.0,
+                                "{mode:?} {}: the law violates its row ({at_law}) at {f:?}",
+                                spec.name
+                            );
+                        }
+                        // Finite differences of the candidate's value, tracked.
+                        let eps = 1e-6;
+                        let value = |dx: f64, du: [f64; 2], dt: f64| {
+                            let xs: [f64; 4] = std::array::from_fn(|i| x[i] + dx * xdot[i]);
+                            let us = [u[0] + du[0], u[1] + du[1]];
+                            let rs = Rollout::new(law, cs.wheelbase, xs, us);
+                            cert.value_generic(&rs, item, &(t + dt), f)
+                        };
+                        let fd = [
+                            (value(0.0, [eps, 0.0], 0.0) - value(0.0, [-eps, 0.0], 0.0))
+                                / (2.0 * eps),
+                            (value(0.0, [0.0, eps], 0.0) - value(0.0, [0.0, -eps], 0.0))
+                                / (2.0 * eps),
+                            (value(eps, [0.0; 2], eps) - value(-eps, [0.0; 2], -eps)) / (2.0 * eps),
+                        ];
+                        let drift = c - cert.tuning.gain * f.value;
+                        let scale = item_scale(item);
+                        for (k, (an, fdk)) in [a[0], a[1], drift].iter().zip(fd).enumerate() {
+                            assert!(
+                                (an - fdk).abs() <= 1e-4 * scale.max(an.abs()),
+                                "{mode:?} {} {:?} d{k}: {an} vs {fdk}",
+                                spec.name,
+                                f.candidate
+                            );
+                        }
+                        rows += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert!(rows > 1000, "{rows}");
+}
+
+/// The filter with the feasibility layer at a certified start: its QP is feasible.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_certified_state_has_a_feasible_certificate() {
+    let cs = CaseStudy::default();
+    let o = Obstacle::new(0.0, 0.0, 10.0);
+    let items = BarrierMode::Disk.items(&cs, &[o]);
+    let f = Feasibility::new(
+        FeasibilityConfig::default(),
+        items,
+        cs.wheelbase,
+        cs.bounds(),
+    );
+    let v = f.certify(&[-35.0, 0.0, 0.0, 20.0], &[0.0, 0.0], 0.0, gains());
+    assert!(v.score > 0.0, "{v:?}");
+    // Level with the disk's centre, closing at 30 m/s 2.5 m from its edge: nothing can save it.
+    let v = f.certify(&[-18.0, -12.0, 0.0, 40.0], &[0.0, 0.0], 0.0, gains());
+    assert!(v.score < 0.0, "{v:?}");
+}
