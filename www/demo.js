@@ -1,6 +1,6 @@
 // The live demo: JavaScript owns the events and the drawing, dcbf-web (Rust → wasm) owns every
 // number of the simulation. No bundler: this module imports the wasm-bindgen output in pkg/.
-import init, { Models, Simulation, timeControlPeriods } from './pkg/dcbf_web.js';
+import init, { Models, Simulation, timeControlPeriodsIn } from './pkg/dcbf_web.js';
 
 const NODE = 0;
 const DCBF = 1;
@@ -23,6 +23,15 @@ const PLOT_WINDOW = 10; // s of history in the plots
 const TIME_POINTS = 150; // control steps in the compute-time plot
 const ROUND_PAUSE = 1.5; // s between the end of a round and the next one
 const BRING_AHEAD = 35; // m ahead of the leading car where "bring ahead" puts the vehicle
+const FLASH_MS = 1500; // how long a car flashes after a relaxed QP sample
+const ITEM_NAMES = {
+  footprint: ['front-left', 'front-right', 'rear-left', 'rear-right'],
+  disk: ['centre'],
+};
+const MODE_TEXT = {
+  footprint: 'footprint: its four corners outside the enlarged disk (the whole car off the vehicle)',
+  disk: "disk: its centre outside the paper's disk",
+};
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -35,7 +44,10 @@ const state = {
   camera: { x: 0, y: 2, scale: 10 },
   drag: null,
   hover: false,
-  banner: { text: '', until: 0 },
+  banner: { text: '', until: 0, info: false },
+  // Relaxed QP samples seen per car, the flash each relaxation starts and how many were shown.
+  relax: { seen: [], until: [], flashes: [] },
+  drawn: { barrier: '', items: 0, activeItems: 0, itemRadius: NaN, enlargedDisk: false, flashing: [] },
   roundEnd: null,
   frames: [],
   loadMs: NaN,
@@ -63,6 +75,15 @@ async function load() {
   state.models = new Models(...bytes);
   const seed = params.has('seed') ? Number(params.get('seed')) : 1;
   state.sim = new Simulation(state.models, seed);
+  // ?barrier=disk|footprint; a bad name is the binding's error, shown, and the default stays.
+  if (params.has('barrier')) {
+    try {
+      state.sim.setBarrier(params.get('barrier'));
+    } catch (err) {
+      fail(err);
+    }
+  }
+  $('barrier').value = state.sim.barrier;
   applyControls();
   snapCamera();
   resize();
@@ -84,6 +105,7 @@ function speed() {
 /// Hands every control's value to the simulation (after a load or a new start).
 function applyControls() {
   const sim = state.sim;
+  sim.setBarrier($('barrier').value);
   sim.setNoise(noiseLevel());
   sim.setSpeed(speed());
   sim.setSolver($('solver').value);
@@ -100,6 +122,22 @@ function newRound(seed) {
   snapCamera();
 }
 
+/// The barrier toggle: the dCBF car's filter is rebuilt for the chosen rows and the round
+/// restarts from its start (a guarantee needs a start in its mode's set, not the state mid-round).
+function chooseBarrier() {
+  const sim = state.sim;
+  try {
+    sim.setBarrier($('barrier').value);
+  } catch (err) {
+    $('barrier').value = sim.barrier;
+    fail(err);
+    return;
+  }
+  state.roundEnd = null;
+  snapCamera();
+  showBanner(`dCBF rows — ${MODE_TEXT[sim.barrier]}. The round restarted from its start (seed ${sim.seed}).`, 3, true);
+}
+
 function togglePlay() {
   state.playing = !state.playing;
   $('play').textContent = state.playing ? 'Pause' : 'Play';
@@ -112,6 +150,7 @@ function wireControls() {
     r.addEventListener('change', () => state.sim.setSpeed(speed()));
   }
   $('solver').addEventListener('change', () => state.sim.setSolver($('solver').value));
+  $('barrier').addEventListener('change', chooseBarrier);
   $('noise-on').addEventListener('change', () => state.sim.setNoise(noiseLevel()));
   $('noise').addEventListener('input', () => {
     $('noise-value').textContent = `${$('noise').value} %`;
@@ -262,8 +301,8 @@ function drawBring() {
   if (button.hidden) button.hidden = false;
 }
 
-function showBanner(text, seconds) {
-  state.banner = { text, until: performance.now() + seconds * 1000 };
+function showBanner(text, seconds, info = false) {
+  state.banner = { text, until: performance.now() + seconds * 1000, info };
 }
 
 // ---------------------------------------------------------------- the frame loop
@@ -276,8 +315,9 @@ function frame(now) {
     const dt = lastFrame === null ? 0 : Math.min(0.25, Math.max(0, now - lastFrame) / 1000);
     lastFrame = now;
     step(dt, now);
+    trackRelaxations(now);
     followCamera();
-    drawRoad();
+    drawRoad(now);
     drawBring();
     drawPlots();
     drawStatus(now);
@@ -301,6 +341,27 @@ function step(dt, now) {
   }
 }
 
+/// A relaxed QP sample (new since the last frame, or the one shown now) starts a car's flash.
+function trackRelaxations(now) {
+  const sim = state.sim;
+  const qp = sim.qp();
+  const r = state.relax;
+  for (let i = 0; i < sim.carCount; i++) {
+    const samples = qp[4 * i + 2];
+    const fresh = samples > (r.seen[i] ?? 0) || qp[4 * i] > 0;
+    r.seen[i] = samples;
+    r.flashes[i] ??= 0;
+    r.until[i] ??= 0;
+    if (fresh) {
+      if (now >= r.until[i]) r.flashes[i] += 1;
+      r.until[i] = now + FLASH_MS;
+    }
+  }
+  const flashing = r.until.slice(0, sim.carCount).some((u) => now < u);
+  const wrap = document.querySelector('.road-wrap');
+  if (wrap.classList.contains('relaxed') !== flashing) wrap.classList.toggle('relaxed', flashing);
+}
+
 function fail(err) {
   state.errors.push(String(err && err.message ? err.message : err));
   console.error('dcbf demo:', err);
@@ -318,7 +379,7 @@ function context(canvas) {
   return ctx;
 }
 
-function drawRoad() {
+function drawRoad(now) {
   const canvas = $('road');
   const ctx = context(canvas);
   const sim = state.sim;
@@ -353,6 +414,23 @@ function drawRoad() {
   const [, diskTop] = toScreen(dx, dy + r);
   label(ctx, 'unsafe set b < 0', sx, diskTop - 6, '#c92a2a', 'center');
 
+  // Footprint mode: the enlarged disk the dCBF car's corners are kept outside (same centre,
+  // radius √(r² + (L/2)²)), which keeps its whole rectangle outside the red disk.
+  const footprint = sim.barrier === 'footprint';
+  const [ix, iy, ir] = sim.itemDisk();
+  if (footprint) {
+    const [isx, isy] = toScreen(ix, iy);
+    ctx.beginPath();
+    ctx.arc(isx, isy, ir * s, 0, 2 * Math.PI);
+    ctx.setLineDash([2, 3]);
+    ctx.strokeStyle = hexAlpha(COLOURS[DCBF], 0.95);
+    ctx.lineWidth = 2;
+    ctx.stroke();
+    ctx.setLineDash([]);
+    const [, itop] = toScreen(ix, iy + ir);
+    label(ctx, `dCBF corners kept outside r = ${ir.toFixed(2)} m`, isx, itop - 20, COLOURS[DCBF], 'center');
+  }
+
   // LiDAR rays of the selected car.
   const car = Math.min(state.lidarCar, sim.carCount - 1);
   const p = sim.poses();
@@ -383,15 +461,74 @@ function drawRoad() {
 
   // The ego cars (the ghost first, under the others).
   const b = sim.barriers();
+  const qp = sim.qp();
+  const items = sim.items();
+  const flashing = [];
   for (const i of order(sim.carCount)) {
     const [px, py, theta] = [p[i * 4], p[i * 4 + 1], p[i * 4 + 2]];
     vehicle(ctx, px, py, theta, EGO_SIZE.length, EGO_SIZE.width, COLOURS[i], i === NMPC ? 0.55 : 1);
+    if (i === DCBF) drawItems(ctx, items, [ix, iy, ir]);
+    const flash = now < (state.relax.until[i] ?? 0);
+    flashing[i] = flash;
+    if (flash) drawFlash(ctx, px, py, now);
     // Labels above the cars; the ghost's below it, as it often drives right next to the dCBF.
     const below = i === NMPC;
     const [tx, ty] = toScreen(px, py + (below ? -1 : 1) * (EGO_SIZE.width / 2));
-    const text = `${LABELS[i]}  b = ${b[i].toFixed(1)}`;
-    label(ctx, text, tx, below ? ty + 14 : ty - 6, b[i] < 0 ? '#c92a2a' : COLOURS[i], 'center');
+    let text = `${LABELS[i]}  b = ${b[i].toFixed(1)}`;
+    if (qp[4 * i + 2] > 0) text += ` · QP relaxed ×${qp[4 * i + 2]}`;
+    const bad = b[i] < 0 || flash || (i === DCBF && footprint && minItem(items) < 0);
+    label(ctx, text, tx, below ? ty + 14 : ty - 6, bad ? '#c92a2a' : COLOURS[i], 'center');
   }
+  state.drawn.flashing = flashing.map(Boolean);
+}
+
+function minItem(items) {
+  let m = Infinity;
+  for (let k = 2; k < items.length; k += 4) m = Math.min(m, items[k]);
+  return m;
+}
+
+/// The dCBF car's safety items, one QP row each (its corners, or its centre in disk mode): a
+/// dot, highlighted with a line to its disk while its row is active in the QP.
+function drawItems(ctx, items, [cx, cy, r]) {
+  let active = 0;
+  for (let k = 0; k < items.length; k += 4) {
+    const [x, y, bq, on] = [items[k], items[k + 1], items[k + 2], items[k + 3]];
+    const [sx, sy] = toScreen(x, y);
+    if (on > 0) {
+      active += 1;
+      const d = Math.hypot(x - cx, y - cy) || 1;
+      const [ex, ey] = toScreen(cx + ((x - cx) * r) / d, cy + ((y - cy) * r) / d);
+      ctx.strokeStyle = '#f08c00';
+      ctx.lineWidth = 2;
+      ctx.beginPath();
+      ctx.moveTo(sx, sy);
+      ctx.lineTo(ex, ey);
+      ctx.stroke();
+    }
+    ctx.beginPath();
+    ctx.arc(sx, sy, on > 0 ? 5 : 3, 0, 2 * Math.PI);
+    ctx.fillStyle = on > 0 ? '#fab005' : bq < 0 ? '#e03131' : '#ffffff';
+    ctx.fill();
+    ctx.strokeStyle = on > 0 ? '#c92a2a' : '#0b4f8a';
+    ctx.lineWidth = on > 0 ? 2 : 1.2;
+    ctx.stroke();
+  }
+  state.drawn = { ...state.drawn, barrier: state.sim.barrier, items: items.length / 4, activeItems: active, itemRadius: r, enlargedDisk: state.sim.barrier === 'footprint' };
+}
+
+/// A relaxed QP: a pulsing red ring around the car and a tag.
+function drawFlash(ctx, x, y, now) {
+  const s = state.camera.scale;
+  const [sx, sy] = toScreen(x, y);
+  const pulse = 0.5 + 0.5 * Math.sin(now / 90);
+  ctx.beginPath();
+  ctx.arc(sx, sy, (EGO_SIZE.length / 2 + 1.2) * s + 4 * pulse, 0, 2 * Math.PI);
+  ctx.strokeStyle = `rgba(224, 49, 49, ${0.55 + 0.45 * pulse})`;
+  ctx.lineWidth = 3;
+  ctx.stroke();
+  const [, ty] = toScreen(x, y - EGO_SIZE.width / 2 - 1.2);
+  label(ctx, 'QP RELAXED', sx, ty + 16, '#c92a2a', 'center');
 }
 
 function order(n) {
@@ -606,18 +743,35 @@ function drawStatus(now) {
   const b = sim.barriers();
   const minB = sim.minBarriers();
   const qp = sim.qp();
-  const parts = [`<span>t = ${sim.time.toFixed(1)} / ${sim.duration.toFixed(0)} s · seed ${sim.seed} · ${sim.solver}</span>`];
+  const minItems = sim.minItemBarriers();
+  const contacts = sim.contacts();
+  const parts = [`<span>t = ${sim.time.toFixed(1)} / ${sim.duration.toFixed(0)} s · seed ${sim.seed} · ${sim.solver} · ${sim.barrier} rows</span>`];
   for (let i = 0; i < sim.carCount; i++) {
     const cls = minB[i] < -1e-3 ? 'unsafe' : 'ok';
     let text = `<span><span class="car" style="color:${COLOURS[i]}">${LABELS[i]}</span> b = ${b[i].toFixed(1)}, ` +
       `min <span class="${cls}">${minB[i].toFixed(2)}</span>`;
     if (i === DCBF) {
+      if (sim.barrier === 'footprint') {
+        const c = minItems[i] < -1e-3 ? 'unsafe' : 'ok';
+        text += ` · corners min <span class="${c}">${minItems[i].toFixed(2)}</span>`;
+      }
       const relaxed = qp[4 * i] > 0;
       text += relaxed
         ? ` · <span class="unsafe">QP relaxed, slack ${qp[4 * i + 1].toExponential(1)}</span>`
         : ' · QP solved';
-      if (qp[4 * i + 2] > 0) text += ` (${qp[4 * i + 2]} relaxed samples)`;
+      // The round's count of recorded 0.01 s samples whose QP was relaxed: always shown.
+      const n = qp[4 * i + 2];
+      const title = 'title="recorded 0.01 s samples of this round whose QP was relaxed"';
+      text += n > 0
+        ? ` <span class="relax-count bad" ${title}>${n} relaxed samples, max slack ${qp[4 * i + 3].toExponential(1)}</span>`
+        : ` <span class="relax-count${relaxed ? ' bad' : ''}" ${title}>0 relaxed samples</span>`;
+      const [rows, bounds, feas] = sim.activeRows();
+      const f = sim.feasibility();
+      text += ` · active rows: ${rows} dCBF, ${bounds} bound, ${feas} feasibility`;
+      if (f[0] >= 0) text += ` · backup “${escapeHtml(sim.backupLaw)}”`;
+      if (f[2] > 0) text += ` · <span class="unsafe">${f[2]} uncertified periods</span>`;
     }
+    if (contacts[2 * i] > 0) text += ` · <span class="unsafe">touched the vehicle (${contacts[2 * i]} samples)</span>`;
     const err = sim.carError(i);
     if (err) text += ` · <span class="unsafe">stopped: ${escapeHtml(err)}</span>`;
     parts.push(`${text}</span>`);
@@ -628,6 +782,8 @@ function drawStatus(now) {
   const banner = $('banner');
   const show = now < state.banner.until;
   if (show && banner.textContent !== state.banner.text) banner.textContent = state.banner.text;
+  const info = show && state.banner.info && state.errors.length === 0;
+  if (banner.classList.contains('info') !== info) banner.classList.toggle('info', info);
   if (banner.hidden === show && state.errors.length === 0) banner.hidden = !show;
 }
 
@@ -659,12 +815,17 @@ function carsNow() {
   const b = sim.barriers();
   const minB = sim.minBarriers();
   const qp = sim.qp();
+  const minItems = sim.minItemBarriers();
+  const contacts = sim.contacts();
   const cars = [];
   for (let i = 0; i < sim.carCount; i++) {
     cars.push({
       label: LABELS[i],
       b: b[i],
       minB: minB[i],
+      minBItems: minItems[i],
+      contacts: contacts[2 * i],
+      touching: contacts[2 * i + 1] > 0,
       pose: { px: p[4 * i], py: p[4 * i + 1], theta: p[4 * i + 2], v: p[4 * i + 3] },
       controls: { delta: u[2 * i], a: u[2 * i + 1] },
       qp: { relaxed: qp[4 * i] > 0, slack: qp[4 * i + 1], relaxedSamples: qp[4 * i + 2], maxSlack: qp[4 * i + 3] },
@@ -674,22 +835,62 @@ function carsNow() {
   return cars;
 }
 
+/// The dCBF car's rows now: its items (with whether each row is active), their disk, the active
+/// rows of its QP and the feasibility layer.
+function dcbfNow() {
+  const sim = state.sim;
+  const items = sim.items();
+  const names = ITEM_NAMES[sim.barrier];
+  const list = [];
+  for (let k = 0; k < items.length; k += 4) {
+    list.push({ name: names[k / 4], x: items[k], y: items[k + 1], b: items[k + 2], active: items[k + 3] > 0 });
+  }
+  const [x, y, r] = sim.itemDisk();
+  const [rows, bounds, feasibility] = sim.activeRows();
+  const f = sim.feasibility();
+  return {
+    barrier: sim.barrier,
+    items: list,
+    itemDisk: { x, y, r },
+    activeRows: { dcbf: rows, bounds, feasibility },
+    feasibility: { law: f[0] >= 0 ? sim.backupLaw : null, score: f[1], uncertifiedPeriods: f[2], rows: f[3] },
+  };
+}
+
+function relaxationsNow() {
+  const sim = state.sim;
+  const qp = sim.qp();
+  const now = performance.now();
+  const cars = [];
+  for (let i = 0; i < sim.carCount; i++) {
+    cars.push({
+      label: LABELS[i],
+      samples: qp[4 * i + 2],
+      maxSlack: qp[4 * i + 3],
+      now: qp[4 * i] > 0,
+      flashing: now < (state.relax.until[i] ?? 0),
+      flashes: state.relax.flashes[i] ?? 0,
+    });
+  }
+  return { cars, flashing: cars.some((c) => c.flashing), flashes: cars.reduce((a, c) => a + c.flashes, 0) };
+}
+
 /// Times `periods` control periods of a fresh round (the benchmark of the README's figure):
 /// the per-period times measured inside wasm, and the wall time of each whole call.
-function benchmark({ controller = 'dcbf', solver = 'dopri5', noise = 0.4, seed = 1, periods = 100, repeats = 5 } = {}) {
+function benchmark({ controller = 'dcbf', barrier = 'footprint', solver = 'dopri5', noise = 0.4, seed = 1, periods = 100, repeats = 5 } = {}) {
   const per = [];
   const walls = [];
   // One round first, unmeasured, so that the engine has compiled the hot code with its
   // optimising tier.
-  timeControlPeriods(state.models, controller, solver, noise, seed, periods);
+  timeControlPeriodsIn(state.models, barrier, controller, solver, noise, seed, periods);
   for (let r = 0; r < repeats; r++) {
     const t0 = performance.now();
-    const times = timeControlPeriods(state.models, controller, solver, noise, seed, periods);
+    const times = timeControlPeriodsIn(state.models, barrier, controller, solver, noise, seed, periods);
     walls.push(performance.now() - t0);
     per.push(...times);
   }
   const s = stats(per);
-  return { controller, solver, noise, seed, periods, repeats, ...s, callMs: walls, crossOriginIsolated: self.crossOriginIsolated === true };
+  return { controller, barrier, solver, noise, seed, periods, repeats, ...s, callMs: walls, crossOriginIsolated: self.crossOriginIsolated === true };
 }
 
 window.dcbfDemo = Object.freeze({
@@ -703,7 +904,12 @@ window.dcbfDemo = Object.freeze({
   get solver() { return state.sim.solver; },
   get speed() { return state.sim.speed; },
   get noise() { return state.sim.noise; },
+  get barrier() { return state.sim.barrier; },
   get cars() { return carsNow(); },
+  get dcbf() { return dcbfNow(); },
+  get relaxations() { return relaxationsNow(); },
+  /// What the last frame drew of the dCBF car's rows.
+  get drawn() { return { ...state.drawn, flashing: [...state.drawn.flashing] }; },
   get obstacle() {
     const [x, y, length, width, speed] = state.sim.obstacle();
     return { x, y, length, width, speed };

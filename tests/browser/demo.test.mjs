@@ -36,6 +36,42 @@ async function shot(name) {
   return path;
 }
 
+/// Frames per second, sampled every 250 ms of wall time while `until()` is false.
+async function sampleFps(until) {
+  const fps = [];
+  while (!(await until())) {
+    await page.waitForTimeout(250);
+    fps.push(await demo('fps'));
+  }
+  const sorted = [...fps].sort((a, b) => a - b);
+  return { samples: fps, min: sorted[0], median: sorted[Math.floor(sorted.length / 2)], max: sorted[sorted.length - 1] };
+}
+
+/// The road canvas's pixels, kept in the page under `name`; returns how many differ (by more
+/// than 30 in the sum of |ΔRGB|) from those kept under `other`, if given.
+async function roadPixels(name, other) {
+  return hook(([n, o]) => {
+    const c = document.getElementById('road');
+    const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+    window.__pixels ??= {};
+    window.__pixels[n] = d;
+    if (!o) return null;
+    const e = window.__pixels[o];
+    let differ = 0;
+    for (let i = 0; i < d.length; i += 4) {
+      if (Math.abs(d[i] - e[i]) + Math.abs(d[i + 1] - e[i + 1]) + Math.abs(d[i + 2] - e[i + 2]) > 30) differ += 1;
+    }
+    return differ;
+  }, [name, other]);
+}
+
+/// Waits until the page has drawn a frame in barrier mode `mode`.
+async function drawnIn(mode) {
+  await page.waitForFunction((m) => window.dcbfDemo.drawn.barrier === m, mode, { timeout: 5_000 });
+  // One more frame, so that every part of it (the plots too) is of the new round.
+  await hook(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+}
+
 async function playUntil(t) {
   if (!(await demo('playing'))) await page.click('#play');
   await page.waitForFunction((until) => window.dcbfDemo.time >= until, t, { timeout: 60_000, polling: 50 });
@@ -117,10 +153,81 @@ test('the page loads and draws the road', async () => {
   const cars = await demo('cars');
   assert.equal(cars.length, 2);
   assert.deepEqual(cars[0].pose, cars[1].pose, 'both cars start from the same state');
+  // The page's default barrier mode is the footprint: four corner rows, the enlarged disk drawn.
+  assert.equal(await demo('barrier'), 'footprint');
+  assert.equal(await page.inputValue('#barrier'), 'footprint');
+  const drawn = await demo('drawn');
+  assert.equal(drawn.items, 4, JSON.stringify(drawn));
+  assert.equal(drawn.enlargedDisk, true);
+  assert.ok(Math.abs(drawn.itemRadius - Math.hypot(15.5, 2.5)) < 1e-9, JSON.stringify(drawn));
   await shot('01-loaded.png');
 });
 
-test('10 s at 40 % noise: the dCBF car stays safe, the neural ODE car does not', async () => {
+test('the barrier toggle restarts the same start and changes what is drawn', async () => {
+  await drawnIn('footprint');
+  const start = await demo('cars');
+  const obstacle = await demo('obstacle');
+  await roadPixels('footprint');
+  await page.selectOption('#barrier', 'disk');
+  await drawnIn('disk');
+  assert.equal(await demo('barrier'), 'disk');
+  assert.equal(await demo('time'), 0);
+  const cars = await demo('cars');
+  assert.deepEqual(cars.map((c) => c.pose), start.map((c) => c.pose), 'the same start');
+  assert.deepEqual(await demo('obstacle'), obstacle);
+  const dcbf = await demo('dcbf');
+  assert.equal(dcbf.items.length, 1);
+  assert.equal(dcbf.items[0].name, 'centre');
+  assert.ok(Math.abs(dcbf.items[0].x - cars[1].pose.px) < 1e-9);
+  assert.equal(dcbf.itemDisk.r, 15.5);
+  const drawn = await demo('drawn');
+  assert.equal(drawn.items, 1);
+  assert.equal(drawn.enlargedDisk, false);
+  const changed = await roadPixels('disk', 'footprint');
+  await shot('01b-disk-mode.png');
+  await page.selectOption('#barrier', 'footprint');
+  await drawnIn('footprint');
+  const back = await roadPixels('footprint-again', 'footprint');
+  const corners = await demo('dcbf');
+  results.toggle = { pixelsChanged: changed, pixelsChangedBack: back, corners: corners.items, itemDisk: corners.itemDisk };
+  console.log(`barrier toggle: ${changed} road pixels differ between footprint and disk, ${back} after switching back`);
+  assert.ok(changed > 300, `only ${changed} pixels changed`);
+  assert.ok(back < changed / 10, `${back} pixels differ after switching back (${changed} between modes)`);
+  assert.deepEqual(corners.items.map((c) => c.name), ['front-left', 'front-right', 'rear-left', 'rear-right']);
+  // The corners are the car's: 5 m apart along it, 2 m across.
+  const [fl, fr, rl] = corners.items;
+  assert.ok(Math.abs(Math.hypot(fl.x - rl.x, fl.y - rl.y) - 5) < 1e-9);
+  assert.ok(Math.abs(Math.hypot(fl.x - fr.x, fl.y - fr.y) - 2) < 1e-9);
+  assert.equal(await demo('time'), 0);
+  assert.deepEqual(await demo('errors'), []);
+});
+
+test('?barrier= picks the mode; a bad name is the binding\'s error, shown', async () => {
+  const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
+  const errors = [];
+  other.on('console', (m) => { if (m.type() === 'error') errors.push(m.text()); });
+  other.on('pageerror', (e) => errors.push(`page error: ${e.message}`));
+  try {
+    await other.goto(new URL('?seed=1&paused=1&barrier=disk', url).href);
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    assert.equal(await other.evaluate(() => window.dcbfDemo.barrier), 'disk');
+    assert.equal(await other.inputValue('#barrier'), 'disk');
+    assert.deepEqual(errors, []);
+    await other.goto(new URL('?seed=1&paused=1&barrier=circle', url).href);
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    const pageErrors = await other.evaluate(() => window.dcbfDemo.errors);
+    assert.equal(pageErrors.length, 1, JSON.stringify(pageErrors));
+    assert.match(pageErrors[0], /barrier = "circle": must be "footprint" or "disk"/);
+    assert.equal(await other.evaluate(() => window.dcbfDemo.barrier), 'footprint');
+    assert.match(await other.textContent('#banner'), /must be/);
+    assert.ok(errors.every((e) => /must be/.test(e)), JSON.stringify(errors));
+  } finally {
+    await other.close();
+  }
+});
+
+test('10 s at 40 % noise, footprint: the dCBF car stays safe and never touches the vehicle, the neural ODE car does not', async () => {
+  assert.equal(await demo('barrier'), 'footprint');
   await page.check('#noise-on');
   assert.equal(await page.inputValue('#noise'), '40');
   await page.check('input[name="speed"][value="5"]');
@@ -128,22 +235,82 @@ test('10 s at 40 % noise: the dCBF car stays safe, the neural ODE car does not',
   assert.equal(await demo('speed'), 5);
   assert.equal(await demo('solver'), 'dopri5');
   assert.equal(await demo('time'), 0);
+  // An independent check of the footprint at every frame: the dCBF car's rectangle against the
+  // vehicle's, by the separating-axis theorem, from the hook's poses.
+  await hook(() => {
+    const axes = (h) => [[Math.cos(h), Math.sin(h)], [-Math.sin(h), Math.cos(h)]];
+    const overlap = (a, b) => {
+      const d = [b.x - a.x, b.y - a.y];
+      const radius = (r, ax) => {
+        const [u, v] = axes(r.h);
+        return (r.l / 2) * Math.abs(u[0] * ax[0] + u[1] * ax[1]) + (r.w / 2) * Math.abs(v[0] * ax[0] + v[1] * ax[1]);
+      };
+      return [...axes(a.h), ...axes(b.h)].every((ax) => Math.abs(d[0] * ax[0] + d[1] * ax[1]) <= radius(a, ax) + radius(b, ax));
+    };
+    const check = { frames: 0, touching: 0, minCorner: Infinity, on: true };
+    window.__footprintCheck = check;
+    const tick = () => {
+      if (!check.on) return;
+      const d = window.dcbfDemo;
+      const p = d.cars[1].pose;
+      const o = d.obstacle;
+      check.frames += 1;
+      if (overlap({ x: p.px, y: p.py, h: p.theta, l: 5, w: 2 }, { x: o.x, y: o.y, h: 0, l: o.length, w: o.width })) check.touching += 1;
+      for (const c of d.dcbf.items) check.minCorner = Math.min(check.minCorner, c.b);
+      requestAnimationFrame(tick);
+    };
+    requestAnimationFrame(tick);
+  });
   await page.click('#play');
   await page.waitForFunction(() => window.dcbfDemo.time >= 2, null, { timeout: 60_000 });
-  results.fps = await demo('fps');
+  results.fps = await sampleFps(async () => (await demo('time')) >= 4.5);
   await playUntil(4.5);
   const overtaking = await shot('02-overtaking.png');
   if (process.env.DCBF_UPDATE_SCREENSHOT === '1') copyFileSync(overtaking, join(root, 'www/screenshot.png'));
+  if (!(await demo('playing'))) await page.click('#play');
+  const later = await sampleFps(async () => (await demo('time')) >= 9.5);
+  results.fps.samples.push(...later.samples);
+  const all = [...results.fps.samples].sort((a, b) => a - b);
+  Object.assign(results.fps, { min: all[0], median: all[Math.floor(all.length / 2)], max: all[all.length - 1] });
   await playUntil(10);
+  const check = await hook(() => {
+    window.__footprintCheck.on = false;
+    return window.__footprintCheck;
+  });
   const cars = await demo('cars');
   results.run10s = {
+    barrier: await demo('barrier'),
     time: await demo('time'),
     minB: Object.fromEntries(cars.map((c) => [c.label, c.minB])),
+    minBItems: Object.fromEntries(cars.map((c) => [c.label, c.minBItems])),
+    contacts: Object.fromEntries(cars.map((c) => [c.label, c.contacts])),
+    relaxations: await demo('relaxations'),
+    dcbf: await demo('dcbf'),
+    footprintCheck: check,
     stepTimes: await demo('stepTimes'),
   };
-  console.log(`10 s: min b ${JSON.stringify(results.run10s.minB)}, fps ${results.fps}`);
+  console.log(`10 s, footprint: min b ${JSON.stringify(results.run10s.minB)}, corners' min b_q ` +
+    `${JSON.stringify(results.run10s.minBItems)}, contact samples ${JSON.stringify(results.run10s.contacts)}, ` +
+    `per-frame check ${JSON.stringify(check)}`);
+  console.log(`fps at 5x, footprint: median ${results.fps.median}, min ${results.fps.min}, max ${results.fps.max} ` +
+    `(${results.fps.samples.length} samples)`);
+  const native = process.env.DCBF_NATIVE && existsSync(process.env.DCBF_NATIVE)
+    ? JSON.parse(readFileSync(process.env.DCBF_NATIVE, 'utf8')).round_footprint
+    : null;
+  if (native) {
+    // Reported, not asserted: the browser's round may run a period past 10 s.
+    results.run10s.native = native;
+    console.log(`10 s, footprint, native: min b ${JSON.stringify(native.minB)}, corners' min b_q ${JSON.stringify(native.minBItems)}`);
+  }
   const [node, dcbf] = cars;
   assert.ok(dcbf.minB >= SAFE, `dCBF min b ${dcbf.minB}`);
+  assert.ok(dcbf.minBItems >= SAFE, `dCBF corners' min b_q ${dcbf.minBItems}`);
+  assert.equal(dcbf.contacts, 0, 'the dCBF car touched the vehicle at a 0.01 s sample');
+  assert.ok(check.frames > 50, JSON.stringify(check));
+  assert.equal(check.touching, 0, `the dCBF car touched the vehicle in ${check.touching} frames`);
+  assert.ok(check.minCorner >= SAFE, JSON.stringify(check));
+  assert.equal(dcbf.qp.relaxedSamples, 0, 'no relaxed QP from a start in the set');
+  assert.equal(results.run10s.dcbf.feasibility.uncertifiedPeriods, 0);
   assert.ok(node.minB < dcbf.minB, `neural ODE min b ${node.minB} vs dCBF ${dcbf.minB}`);
   assert.equal(dcbf.error, null);
   assert.equal(node.error, null);
@@ -183,12 +350,25 @@ test('dragging the preceding vehicle with the mouse moves it in the simulation',
   await page.waitForSelector('#banner', { state: 'visible', timeout: 5_000 });
   assert.match(await page.textContent('#banner'), /unsafe set/);
   assert.match(await page.textContent('#status'), /QP (solved|relaxed)/);
+  // Inside the unsafe set the dCBF's QP is relaxed at once (natively too): the page shows it,
+  // the car flashes, even while paused.
+  const relaxedAtDrop = await demo('relaxations');
+  assert.equal(relaxedAtDrop.cars[1].now, true, JSON.stringify(relaxedAtDrop));
+  await page.waitForFunction(() => window.dcbfDemo.drawn.flashing[1] === true, null, { timeout: 5_000 });
+  assert.ok(await page.isVisible('.road-wrap.relaxed'));
+  assert.match(await page.textContent('#status'), /QP relaxed, slack/);
   await shot('05-dropped-inside.png');
   const t = await demo('time');
   await playUntil(t + 2);
   const out = (await demo('cars'))[1];
-  results.drop = { bAtDrop: inside.b, after2s: { b: out.b, qp: out.qp } };
-  console.log(`drop: b ${inside.b.toFixed(2)} → ${out.b.toFixed(2)} after 2 s, QP ${JSON.stringify(out.qp)}`);
+  const relaxations = await demo('relaxations');
+  results.drop = { bAtDrop: inside.b, after2s: { b: out.b, qp: out.qp, contacts: out.contacts }, relaxations };
+  console.log(`drop: b ${inside.b.toFixed(2)} → ${out.b.toFixed(2)} after 2 s, QP ${JSON.stringify(out.qp)}, ` +
+    `flashes ${relaxations.flashes}, contact samples ${out.contacts}`);
+  assert.ok(out.qp.relaxedSamples > 0, JSON.stringify(out.qp));
+  assert.ok(relaxations.cars[1].flashes >= 1, JSON.stringify(relaxations));
+  assert.equal(relaxations.cars[0].samples, 0, 'the neural ODE has no QP');
+  assert.match(await page.textContent('#status'), /\d+ relaxed samples, max slack/);
   assert.equal(out.error, null);
   assert.ok(Number.isFinite(out.b) && Number.isFinite(out.pose.px));
   assert.deepEqual(await demo('errors'), []);
@@ -216,6 +396,12 @@ test('the NMPC ghost drives along', async () => {
   await page.check('#ghost');
   assert.equal((await demo('cars')).length, 3);
   await playUntil(1);
+  // The page's frame rate with the ghost on (still at 5×, footprint rows).
+  await page.click('#play');
+  const fps = await sampleFps(async () => (await demo('time')) >= 6);
+  await playUntil(6);
+  results.ghostFps = fps;
+  console.log(`fps at 5x with the NMPC ghost: median ${fps.median}, min ${fps.min} (${fps.samples.length} samples)`);
   const ghost = (await demo('cars'))[2];
   assert.equal(ghost.error, null);
   assert.ok(ghost.minB > 0, `NMPC min b ${ghost.minB}`);
@@ -223,12 +409,52 @@ test('the NMPC ghost drives along', async () => {
   assert.equal((await demo('cars')).length, 2);
 });
 
+test('disk mode: 10 s at 40 % noise from the same start, the paper\'s rows', async () => {
+  await page.selectOption('#barrier', 'disk');
+  await drawnIn('disk');
+  assert.equal(await demo('time'), 0);
+  assert.equal(await demo('noise'), 0.4);
+  await page.click('#play');
+  await page.waitForFunction(() => window.dcbfDemo.time >= 2, null, { timeout: 60_000 });
+  const fps = await sampleFps(async () => (await demo('time')) >= 9.5);
+  await playUntil(10);
+  const cars = await demo('cars');
+  results.disk10s = {
+    fps,
+    minB: Object.fromEntries(cars.map((c) => [c.label, c.minB])),
+    contacts: Object.fromEntries(cars.map((c) => [c.label, c.contacts])),
+    relaxations: await demo('relaxations'),
+    stepTimes: await demo('stepTimes'),
+  };
+  console.log(`10 s, disk: min b ${JSON.stringify(results.disk10s.minB)}, contact samples ` +
+    `${JSON.stringify(results.disk10s.contacts)}; fps at 5x median ${fps.median}, min ${fps.min}`);
+  const native = process.env.DCBF_NATIVE && existsSync(process.env.DCBF_NATIVE)
+    ? JSON.parse(readFileSync(process.env.DCBF_NATIVE, 'utf8')).round_disk
+    : null;
+  if (native) {
+    results.disk10s.native = native;
+    console.log(`10 s, disk, native: min b ${JSON.stringify(native.minB)}`);
+  }
+  assert.ok(cars[1].minB >= SAFE, `dCBF min b ${cars[1].minB}`);
+  assert.equal(cars[1].qp.relaxedSamples, 0);
+  await page.selectOption('#barrier', 'footprint');
+  await drawnIn('footprint');
+  assert.equal(await demo('barrier'), 'footprint');
+});
+
 test('in-browser time per control step (reported next to native)', async () => {
   const bench = {};
-  for (const [controller, solver] of [['dcbf', 'dopri5'], ['dcbf', 'fixed'], ['node', 'dopri5'], ['node', 'fixed']]) {
-    bench[`${controller}_${solver}`] = await hook(
+  for (const [key, controller, barrier, solver] of [
+    ['dcbf_footprint_dopri5', 'dcbf', 'footprint', 'dopri5'],
+    ['dcbf_disk_dopri5', 'dcbf', 'disk', 'dopri5'],
+    ['dcbf_footprint_fixed', 'dcbf', 'footprint', 'fixed'],
+    ['dcbf_disk_fixed', 'dcbf', 'disk', 'fixed'],
+    ['node_dopri5', 'node', 'footprint', 'dopri5'],
+    ['node_fixed', 'node', 'footprint', 'fixed'],
+  ]) {
+    bench[key] = await hook(
       (o) => window.dcbfDemo.benchmark(o),
-      { controller, solver, noise: 0.4, seed: 1, periods: 100, repeats: 5 },
+      { controller, barrier, solver, noise: 0.4, seed: 1, periods: 100, repeats: 5 },
     );
   }
   results.benchmark = bench;
@@ -239,11 +465,11 @@ test('in-browser time per control step (reported next to native)', async () => {
   const rows = Object.entries(bench).map(([k, b]) => {
     const n = native?.[k];
     const us = (ms) => `${(ms * 1000).toFixed(1)} µs`;
-    return `${k.padEnd(12)} browser mean ${us(b.meanMs)}, median ${us(b.medianMs)}` +
+    return `${k.padEnd(22)} browser mean ${us(b.meanMs)}, median ${us(b.medianMs)}` +
       (n ? `; native mean ${us(n.meanMs)}, median ${us(n.medianMs)}; ` +
         `browser/native ${(b.meanMs / n.meanMs).toFixed(2)}× (means), ${(b.medianMs / n.medianMs).toFixed(2)}× (medians)` : '');
   });
-  console.log(`time per 0.1 s control step (cross-origin isolated: ${bench.dcbf_dopri5.crossOriginIsolated}):\n  ${rows.join('\n  ')}`);
+  console.log(`time per 0.1 s control step (cross-origin isolated: ${bench.dcbf_footprint_dopri5.crossOriginIsolated}):\n  ${rows.join('\n  ')}`);
   for (const b of Object.values(bench)) {
     assert.equal(b.n, 500);
     assert.ok(Number.isFinite(b.meanMs) && b.meanMs > 0);

@@ -1,12 +1,16 @@
 //! The native side of the browser test's step-time comparison: the time of one 0.1 s control
 //! period (LiDAR cast with 40 % noise, then the integration) of the shipped models over the first
-//! 10 s of the seed-1 round, by the same `time_control_periods` that the page's
-//! `dcbfDemo.benchmark()` calls, with the same warm-up round and repeats. Prints JSON.
+//! 10 s of the seed-1 round, by the same `time_control_periods_in` that the page's
+//! `dcbfDemo.benchmark()` calls, with the same warm-up round and repeats, for the dCBF in both
+//! barrier modes (the neural ODE has no rows: its figure is the footprint round's). Prints JSON
+//! keyed `controller[_barrier]_solver`, and under `round_<barrier>` the smallest `b` and `b_q` of
+//! each car over the first 10 s of the page's seed-1 round at 40 % noise (the browser test's
+//! run, to compare: the episodes are bit-identical natively and in wasm).
 //!
 //! `cargo run --release -p dcbf-web --example step_time` (the criterion benchmark
 //! `cargo bench -p dcbf-web` measures the same thing with statistics).
 
-use dcbf_web::{time_control_periods, Models};
+use dcbf_web::{time_control_periods_in, Models, Simulation};
 
 const PERIODS: f64 = 100.0;
 const REPEATS: usize = 5;
@@ -20,14 +24,16 @@ fn main() {
     )
     .unwrap_or_else(|_| panic!("the shipped models load"));
     let mut rows = Vec::new();
-    for (controller, solver) in [
-        ("dcbf", "dopri5"),
-        ("dcbf", "fixed"),
-        ("node", "dopri5"),
-        ("node", "fixed"),
+    for (key, barrier, controller, solver) in [
+        ("dcbf_footprint_dopri5", "footprint", "dcbf", "dopri5"),
+        ("dcbf_disk_dopri5", "disk", "dcbf", "dopri5"),
+        ("dcbf_footprint_fixed", "footprint", "dcbf", "fixed"),
+        ("dcbf_disk_fixed", "disk", "dcbf", "fixed"),
+        ("node_dopri5", "footprint", "node", "dopri5"),
+        ("node_fixed", "footprint", "node", "fixed"),
     ] {
         let run = || {
-            time_control_periods(&models, controller, solver, 0.4, 1.0, PERIODS)
+            time_control_periods_in(&models, barrier, controller, solver, 0.4, 1.0, PERIODS)
                 .unwrap_or_else(|_| panic!("the round runs"))
         };
         run();
@@ -36,8 +42,26 @@ fn main() {
         let mean = times.iter().sum::<f64>() / times.len() as f64;
         let median = times[times.len() / 2];
         rows.push(format!(
-            "  \"{controller}_{solver}\": {{\"meanMs\": {mean:.6}, \"medianMs\": {median:.6}, \"n\": {}}}",
+            "  \"{key}\": {{\"meanMs\": {mean:.6}, \"medianMs\": {median:.6}, \"n\": {}}}",
             times.len()
+        ));
+    }
+    for barrier in ["footprint", "disk"] {
+        let mut sim = Simulation::new(&models, 1.0).unwrap_or_else(|_| panic!("the round starts"));
+        let ok = sim.set_barrier(barrier).is_ok() && sim.set_noise(0.4).is_ok();
+        assert!(ok && sim.set_speed(5.0).is_ok());
+        while sim.time() < 10.0 - 1e-9 {
+            assert!(sim.step(0.25).is_ok());
+        }
+        let list = |v: Vec<f64>| {
+            let items: Vec<String> = v.iter().map(|x| format!("{x:?}")).collect();
+            format!("[{}]", items.join(", "))
+        };
+        rows.push(format!(
+            "  \"round_{barrier}\": {{\"minB\": {}, \"minBItems\": {}, \"contacts\": {}}}",
+            list(sim.min_barriers()),
+            list(sim.min_item_barriers()),
+            list(sim.contacts()),
         ));
     }
     println!("{{\n{}\n}}", rows.join(",\n"));

@@ -6,7 +6,8 @@
 //!   neural ODE and one by the dCBF model (and optionally the NMPC expert as a ghost) — stepped
 //!   by wall-clock time, with the preceding vehicle, the noise and the solver changed live.
 //! - [`SafetyFilter`]: the dCBF filter alone.
-//! - [`time_control_periods`]: the in-browser time of one control period, for the benchmark.
+//! - [`time_control_periods`] and [`time_control_periods_in`] (one barrier mode): the in-browser
+//!   time of one control period, for the benchmark.
 
 mod args;
 mod clock;
@@ -16,7 +17,9 @@ mod simulation;
 
 pub use filter::SafetyFilter;
 pub use models::Models;
-pub use simulation::{time_control_periods, Simulation, CAR_DCBF, CAR_NMPC, CAR_NODE};
+pub use simulation::{
+    time_control_periods, time_control_periods_in, Simulation, CAR_DCBF, CAR_NMPC, CAR_NODE,
+};
 
 use wasm_bindgen::prelude::*;
 

@@ -6,6 +6,12 @@
 //! the same scenario (the same seed, so the same noise stream); the preceding vehicle, the noise
 //! and the solver are changed on all of them at once.
 //!
+//! The dCBF car's safety rows follow the barrier mode ([`Simulation::set_barrier`]): the ego's
+//! four corners kept outside the enlarged disk (`"footprint"`, the page's default, which keeps
+//! the whole rectangle off the vehicle) or its centre outside the paper's disk (`"disk"`), with
+//! the feasibility layer in both. A round's start is drawn inside both modes' start sets (with
+//! the dCBF model's gains), so switching the mode restarts the same start.
+//!
 //! Time: the simulation runs whole 0.1 s control periods, ahead of a *display time* that
 //! [`Simulation::step`] moves by the wall-clock time times the speed; every reading is the
 //! recorded 0.01 s sample at the display time, so the page moves smoothly at any frame rate.
@@ -14,13 +20,16 @@ use crate::args::{count, in_range, index, js, seed};
 use crate::clock::now_ms;
 use crate::models::Models;
 use dcbf_core::config::CaseStudy;
+use dcbf_core::geometry::{rects_overlap, Rect};
+use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::Sample;
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::policy::Policy;
+use dcbf_core::safety::Safety;
 use dcbf_core::sampler::StartSampler;
-use dcbf_core::scenario::{parse_scenarios, Scenario};
+use dcbf_core::scenario::{parse_scenarios_with, Scenario};
 use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation as CoreSim};
 use std::collections::VecDeque;
 use wasm_bindgen::prelude::*;
@@ -47,6 +56,11 @@ const MAX_SPEED: f64 = 20.0;
 const MAX_OBSTACLE_SPEED: f64 = 40.0;
 /// Largest |coordinate| of a dragged preceding vehicle, m.
 const MAX_COORDINATE: f64 = 1e6;
+/// The barrier mode of a new [`Simulation`].
+const DEFAULT_BARRIER: BarrierMode = BarrierMode::Footprint;
+/// Starts of the footprint's set drawn for one seed before giving up on one that is also in
+/// the disk's.
+const MAX_START_DRAWS: usize = 100;
 
 /// The two solvers the page offers: adaptive Dormand–Prince 5(4) and the fixed-step mode that
 /// keeps the filtered bicycle safe at every sample.
@@ -60,6 +74,24 @@ fn method(name: &str) -> Result<Method, JsError> {
     }
 }
 
+/// The page's two barrier modes: `"footprint"` (the ego's four corners) and `"disk"` (the
+/// paper's: the ego's centre).
+fn barrier_mode(name: &str) -> Result<BarrierMode, JsError> {
+    BarrierMode::parse(name).ok_or_else(|| {
+        js(format!(
+            "barrier = {name:?}: must be \"footprint\" or \"disk\""
+        ))
+    })
+}
+
+/// The safety setting of `mode`: its rows and the feasibility layer.
+fn safety(mode: BarrierMode) -> Safety {
+    Safety {
+        barrier: mode,
+        ..Safety::default()
+    }
+}
+
 /// One ego car: its simulation and what the page reads of it.
 #[derive(Debug)]
 struct Car {
@@ -70,6 +102,12 @@ struct Car {
     step_ms: VecDeque<f64>,
     /// Smallest recorded `b` since the round started.
     min_b: f64,
+    /// Smallest recorded `b_q` of the barrier mode's items (the corners' in footprint mode).
+    min_b_items: f64,
+    /// Recorded samples at which the ego's rectangle touched the preceding vehicle's.
+    contacts: usize,
+    /// The ego's length and width, m.
+    ego: [f64; 2],
     /// Recorded samples whose QP was relaxed, and the largest slack.
     relaxed: usize,
     max_slack: f64,
@@ -94,7 +132,7 @@ impl Car {
             },
             method: scene.method,
             controller,
-            safety: Default::default(),
+            safety: scene.safety.clone(),
         };
         let sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
         let mut car = Self {
@@ -102,6 +140,9 @@ impl Car {
             sim,
             step_ms: VecDeque::with_capacity(STEP_TIMES_KEPT),
             min_b: f64::INFINITY,
+            min_b_items: f64::INFINITY,
+            contacts: 0,
+            ego: [scene.case.ego_length, scene.case.ego_width],
             relaxed: 0,
             max_slack: 0.0,
             live: None,
@@ -136,15 +177,50 @@ impl Car {
         }
     }
 
-    /// Folds the samples from `from` on into the round's minimum `b` and relaxation counts.
+    /// Folds the samples from `from` on into the round's minima, contacts and relaxation
+    /// counts.
     fn account(&mut self, from: usize) {
+        let o = self.sim.obstacles()[0];
         for s in &self.sim.samples()[from..] {
             self.min_b = self.min_b.min(s.b);
+            self.min_b_items = self.min_b_items.min(s.b_items);
+            let vehicle = Rect {
+                cx: s.obstacle[0],
+                cy: s.obstacle[1],
+                heading: 0.0,
+                length: o.length,
+                width: o.width,
+            };
+            if rects_overlap(&self.rect(&s.x), &vehicle) {
+                self.contacts += 1;
+            }
             if s.relaxed {
                 self.relaxed += 1;
                 self.max_slack = self.max_slack.max(s.slack);
             }
         }
+    }
+
+    /// The ego's rectangle at state `x`.
+    fn rect(&self, x: &[f64; 4]) -> Rect {
+        Rect {
+            cx: x[0],
+            cy: x[1],
+            heading: x[2],
+            length: self.ego[0],
+            width: self.ego[1],
+        }
+    }
+
+    /// Whether the ego's rectangle at the sample of time `t` touches a preceding vehicle as
+    /// it is now.
+    fn contact_at(&self, t: f64) -> bool {
+        let s = self.sample_at(t);
+        let ego = self.rect(&s.x);
+        self.sim
+            .obstacle_rects(s.t)
+            .iter()
+            .any(|r| rects_overlap(&ego, r))
     }
 
     /// The recorded sample at time `t` (the last one at or before it).
@@ -176,6 +252,7 @@ struct Scene {
     scenario: Scenario,
     noise: f64,
     method: Method,
+    safety: Safety,
 }
 
 /// The live demo: the neural-ODE car, the dCBF car and optionally the NMPC ghost, around one
@@ -194,7 +271,12 @@ pub struct Simulation {
 }
 
 impl Simulation {
-    fn build(models: &Models, scenario: Scenario, ghost: bool) -> Result<Self, JsError> {
+    fn build(
+        models: &Models,
+        scenario: Scenario,
+        ghost: bool,
+        mode: BarrierMode,
+    ) -> Result<Self, JsError> {
         let case = CaseStudy {
             periods: ROUND_PERIODS,
             ..CaseStudy::default()
@@ -204,6 +286,7 @@ impl Simulation {
             scenario,
             noise: 0.0,
             method: Method::Dopri5(Dopri5Options::default()),
+            safety: safety(mode),
         };
         let mut sim = Self {
             models: models.clone(),
@@ -215,8 +298,25 @@ impl Simulation {
             periods: 0,
             display: 0.0,
         };
+        sim.check_start(mode)?;
         sim.rebuild()?;
         Ok(sim)
+    }
+
+    /// Whether the round's start is in `mode`'s start set, with the dCBF model's gains (those
+    /// of its filter): the guarantee's precondition.
+    fn check_start(&self, mode: BarrierMode) -> Result<(), JsError> {
+        let s = &self.scene.scenario;
+        let p = self.models.dcbf.config().gains.p;
+        self.scene
+            .case
+            .check_start(&safety(mode), &s.start.x, &s.start.u, &s.obstacles(), p)
+            .map_err(|e| {
+                js(format!(
+                    "the round's start is outside the {} mode's start set: {e}",
+                    mode.name()
+                ))
+            })
     }
 
     /// New cars at the start of the current scenario.
@@ -243,12 +343,33 @@ impl Simulation {
         Ok(())
     }
 
-    fn sampled(case: &CaseStudy, seed: u64) -> Result<Scenario, JsError> {
+    /// A start drawn with `seed` by the case study's sampler inside both barrier modes' start
+    /// sets, with the dCBF model's gains `p` (so that either mode's guarantee holds from it).
+    fn sampled(case: &CaseStudy, p: [f64; 2], seed: u64) -> Result<Scenario, JsError> {
+        let cs = CaseStudy { p, ..case.clone() };
+        let sampler = StartSampler {
+            safety: safety(BarrierMode::Footprint),
+            ..StartSampler::default()
+        };
+        let disk = safety(BarrierMode::Disk);
         let mut rng = dcbf_core::rng::SimRng::new(seed);
-        let start = StartSampler::default()
-            .sample(case, &mut rng)
-            .ok_or_else(|| js(format!("no safe start found for seed {seed}")))?;
-        Ok(Scenario::new(start, seed))
+        for _ in 0..MAX_START_DRAWS {
+            let Some(start) = sampler.sample(&cs, &mut rng) else {
+                break;
+            };
+            if cs
+                .check_start(&disk, &start.x, &start.u, &[start.obstacle], p)
+                .is_ok()
+            {
+                return Ok(Scenario::new(start, seed));
+            }
+        }
+        Err(js(format!("no safe start found for seed {seed}")))
+    }
+
+    /// The dCBF car.
+    fn dcbf(&self) -> &Car {
+        &self.cars[CAR_DCBF]
     }
 
     /// Car `car` (0 neural ODE, 1 dCBF, 2 NMPC ghost when on).
@@ -278,25 +399,38 @@ impl Simulation {
     /// A round from a start drawn by the case study's sampler with `seed` (which also seeds the
     /// LiDAR noise).
     #[wasm_bindgen(constructor)]
+    /// The barrier mode is `"footprint"`.
     pub fn new(models: &Models, seed_value: f64) -> Result<Simulation, JsError> {
         let s = seed(seed_value)?;
-        let scenario = Self::sampled(&CaseStudy::default(), s)?;
-        Self::build(models, scenario, false)
+        let gains = models.dcbf.config().gains.p;
+        let scenario = Self::sampled(&CaseStudy::default(), gains, s)?;
+        Self::build(models, scenario, false, DEFAULT_BARRIER)
     }
 
-    /// A round from the first entry of a scenario file (DESIGN.md §5), checked by core.
+    /// A round from the first entry of a scenario file (DESIGN.md §5), in barrier mode
+    /// `barrier` (`"footprint"` when omitted); its start is checked by core against that
+    /// mode's start set (an error says which condition fails).
     #[wasm_bindgen(js_name = fromScenario)]
-    pub fn from_scenario(models: &Models, scenario_json: &[u8]) -> Result<Simulation, JsError> {
-        let scenario = parse_scenarios(scenario_json, &CaseStudy::default())
+    pub fn from_scenario(
+        models: &Models,
+        scenario_json: &[u8],
+        barrier: Option<String>,
+    ) -> Result<Simulation, JsError> {
+        let mode = match barrier.as_deref() {
+            Some(name) => barrier_mode(name)?,
+            None => DEFAULT_BARRIER,
+        };
+        let scenario = parse_scenarios_with(scenario_json, &CaseStudy::default(), &safety(mode))
             .map_err(js)?
             .remove(0);
-        Self::build(models, scenario, false)
+        Self::build(models, scenario, false, mode)
     }
 
     /// A new round from a start drawn with `seed`; noise, solver, speed and ghost are kept.
     pub fn reset(&mut self, seed_value: f64) -> Result<(), JsError> {
         let s = seed(seed_value)?;
-        self.scene.scenario = Self::sampled(&self.scene.case, s)?;
+        let gains = self.models.dcbf.config().gains.p;
+        self.scene.scenario = Self::sampled(&self.scene.case, gains, s)?;
         self.rebuild()
     }
 
@@ -382,6 +516,30 @@ impl Simulation {
             self.rebuild()?;
         }
         Ok(())
+    }
+
+    /// Chooses the dCBF car's barrier mode: `"footprint"` (its four corners outside the disk of
+    /// radius √(r² + (L/2)²), which keeps its whole rectangle off the vehicle) or `"disk"` (the
+    /// paper's: its centre outside the disk of radius r). A filter's guarantee needs a start in
+    /// its mode's set, not the state the car is in mid-round, so a change **restarts the round
+    /// from its start** (same seed, every car); choosing the current mode changes nothing. A
+    /// start outside the new mode's set (possible only from a scenario file) is an error, and
+    /// the mode stays.
+    #[wasm_bindgen(js_name = setBarrier)]
+    pub fn set_barrier(&mut self, name: &str) -> Result<(), JsError> {
+        let mode = barrier_mode(name)?;
+        if mode != self.scene.safety.barrier {
+            self.check_start(mode)?;
+            self.scene.safety = safety(mode);
+            self.rebuild()?;
+        }
+        Ok(())
+    }
+
+    /// `"footprint"` or `"disk"`.
+    #[wasm_bindgen(getter)]
+    pub fn barrier(&self) -> String {
+        self.scene.safety.barrier.name().into()
     }
 
     /// Display time, s.
@@ -499,6 +657,97 @@ impl Simulation {
         })
     }
 
+    /// Each car's smallest recorded `b_q` over the barrier mode's items since the round started
+    /// (the corners' disk in footprint mode; `b` in disk mode), m².
+    #[wasm_bindgen(js_name = minItemBarriers)]
+    pub fn min_item_barriers(&self) -> Vec<f64> {
+        self.per_car(|c| vec![c.min_b_items])
+    }
+
+    /// Each car's contact with the preceding vehicle: `[recorded samples since the round started
+    /// at which its rectangle touched the vehicle's, touching now (0/1)]`.
+    pub fn contacts(&self) -> Vec<f64> {
+        let t = self.display;
+        self.per_car(|c| vec![c.contacts as f64, f64::from(u8::from(c.contact_at(t)))])
+    }
+
+    /// The dCBF car's safety items at the display time, one dCBF row each (the centre in disk
+    /// mode; the front-left, front-right, rear-left and rear-right corners in footprint mode):
+    /// `[x, y, b_q, active]` per item — the point (m), its barrier against the vehicle as it is
+    /// now (m²), and 1 when its row was active in the QP at that sample (or in the answer to a
+    /// live change), else 0.
+    pub fn items(&self) -> Vec<f64> {
+        let (car, t) = (self.dcbf(), self.display);
+        let s = car.sample_at(t);
+        let active = car.qp_at(t).active;
+        // For drawing only: the rows themselves are core's.
+        let (sn, c) = s.x[2].sin_cos();
+        car.sim
+            .filter()
+            .rows
+            .items
+            .iter()
+            .enumerate()
+            .flat_map(|(k, it)| {
+                let [lx, ly] = it.offset;
+                let on = k < 32 && active & (1 << k) != 0;
+                [
+                    s.x[0] + lx * c - ly * sn,
+                    s.x[1] + lx * sn + ly * c,
+                    it.b(&s.x, s.t),
+                    f64::from(u8::from(on)),
+                ]
+            })
+            .collect()
+    }
+
+    /// The disk the dCBF car's items are kept outside at the display time: `[cx, cy, radius]`
+    /// (m); radius 15.5 in disk mode (the paper's, as [`Self::disk`]), 15.70 in footprint mode.
+    #[wasm_bindgen(js_name = itemDisk)]
+    pub fn item_disk(&self) -> Vec<f64> {
+        let it = self.dcbf().sim.filter().rows.items[0];
+        let (cx, cy) = it.obstacle.centre_at(self.display);
+        vec![cx, cy - it.y_offset, it.radius]
+    }
+
+    /// The dCBF car's active QP rows at the display time (or in the answer to a live change):
+    /// `[dCBF rows, bound rows, feasibility rows]` that were active.
+    #[wasm_bindgen(js_name = activeRows)]
+    pub fn active_rows(&self) -> Vec<f64> {
+        let car = self.dcbf();
+        let mask = car.qp_at(self.display).active;
+        let n = car.sim.filter().rows.items.len().min(28) as u32;
+        let items = (mask & ((1 << n) - 1)).count_ones();
+        let bounds = ((mask >> n) & 0xf).count_ones();
+        let feasibility = (mask >> (n + 4)).count_ones();
+        vec![f64::from(items), f64::from(bounds), f64::from(feasibility)]
+    }
+
+    /// The dCBF car's feasibility layer: `[backup law (index into the library, −1 before the
+    /// first period), its score at the last period's start (≥ 0: certified; NaN before), control
+    /// periods that started uncertified this round, feasibility rows in the last QP solved]`.
+    pub fn feasibility(&self) -> Vec<f64> {
+        let f = self.dcbf().sim.filter();
+        match &f.feasibility {
+            Some(layer) => vec![
+                layer.law().map_or(-1.0, |(i, _)| i as f64),
+                layer.score().unwrap_or(f64::NAN),
+                layer.uncertified_periods as f64,
+                f.feasibility_rows as f64,
+            ],
+            None => vec![-1.0, f64::NAN, 0.0, 0.0],
+        }
+    }
+
+    /// The name of the dCBF car's backup law in force (empty before the first period).
+    #[wasm_bindgen(getter, js_name = backupLaw)]
+    pub fn backup_law(&self) -> String {
+        let layer = self.dcbf().sim.filter().feasibility.as_ref();
+        layer
+            .and_then(|l| l.law().map(|(i, _)| l.config.library[i].name.to_string()))
+            .unwrap_or_default()
+    }
+
     /// Car `car`'s LiDAR distances held over the current period, m.
     pub fn scan(&self, car: f64) -> Result<Vec<f64>, JsError> {
         Ok(self.car(car)?.held.clone())
@@ -565,9 +814,10 @@ impl Simulation {
 }
 
 /// Runs one round of `controller` (`"node"` or `"dcbf"`) with `solver` and LiDAR noise `noise`
-/// from the start drawn with `seed`, and returns the time of each of its first `periods`
-/// control periods (the LiDAR cast and the integration, as [`Simulation`] times them), ms. The
-/// benchmark behind the page's step-time figure.
+/// from the start drawn with `seed`, in the page's default barrier mode (`"footprint"`), and
+/// returns the time of each of its first `periods` control periods (the LiDAR cast and the
+/// integration, as [`Simulation`] times them), ms. The benchmark behind the page's step-time
+/// figure.
 #[wasm_bindgen(js_name = timeControlPeriods)]
 pub fn time_control_periods(
     models: &Models,
@@ -577,6 +827,29 @@ pub fn time_control_periods(
     seed_value: f64,
     periods: f64,
 ) -> Result<Vec<f64>, JsError> {
+    time_control_periods_in(
+        models,
+        DEFAULT_BARRIER.name(),
+        controller,
+        solver,
+        noise,
+        seed_value,
+        periods,
+    )
+}
+
+/// [`time_control_periods`] in barrier mode `barrier` (`"footprint"` or `"disk"`).
+#[wasm_bindgen(js_name = timeControlPeriodsIn)]
+pub fn time_control_periods_in(
+    models: &Models,
+    barrier: &str,
+    controller: &str,
+    solver: &str,
+    noise: f64,
+    seed_value: f64,
+    periods: f64,
+) -> Result<Vec<f64>, JsError> {
+    let mode = barrier_mode(barrier)?;
     let periods = count("periods", periods, ROUND_PERIODS)?;
     let (controller, policy) = match controller {
         "node" => (Controller::NeuralOde, &models.node),
@@ -591,11 +864,13 @@ pub fn time_control_periods(
         periods,
         ..CaseStudy::default()
     };
+    let gains = models.dcbf.config().gains.p;
     let scene = Scene {
-        scenario: Simulation::sampled(&case, seed(seed_value)?)?,
+        scenario: Simulation::sampled(&case, gains, seed(seed_value)?)?,
         case,
         noise: in_range("noise", noise, 0.0, 1.0)?,
         method: method(solver)?,
+        safety: safety(mode),
     };
     let mut car = Car::new(
         controller,

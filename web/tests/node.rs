@@ -1,5 +1,6 @@
 //! The bindings under wasm32 in Node (and natively where no error crosses): construction from the
-//! shipped models, stepping, live changes, bad input, an obstacle dropped inside the unsafe set.
+//! shipped models, stepping, live changes, the barrier modes, bad input, an obstacle dropped
+//! inside the unsafe set.
 //!
 //! A `JsError` can only be built inside JavaScript, so the tests of bad input run under wasm32
 //! only.
@@ -71,6 +72,11 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
             (sim.disk(), 3),
             (sim.scan(1.0).ok().unwrap(), 100),
             (sim.ray_ends(0.0).ok().unwrap(), 200),
+            (sim.min_item_barriers(), 2),
+            (sim.contacts(), 4),
+            (sim.items(), 16),
+            (sim.item_disk(), 3),
+            (sim.active_rows(), 3),
         ] {
             assert_eq!(v.len(), len);
             assert!(v.iter().all(|x| x.is_finite()), "{v:?}");
@@ -87,6 +93,114 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
         assert_eq!(sim.step_times(1.0).ok().unwrap().len(), 100);
         assert!(sim.car_error(0.0).ok().unwrap().is_none());
     }
+}
+
+/// The page's default is the footprint: four corner rows, kept outside the enlarged disk
+/// √(15.5² + 2.5²) = 15.70 m around the paper's disk centre; the toggle restarts the same start
+/// with the centre's one row and the paper's disk, and back.
+#[wasm_bindgen_test(unsupported = test)]
+fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
+    let models = models();
+    let mut sim = Simulation::new(&models, 1.0).ok().unwrap();
+    assert_eq!(sim.barrier(), "footprint");
+    sim.set_speed(5.0).ok().unwrap();
+    run_for(&mut sim, 1.0);
+    let disk = sim.disk();
+    let item_disk = sim.item_disk();
+    assert_eq!(&item_disk[..2], &disk[..2], "the same centre");
+    assert!((item_disk[2] - (15.5f64 * 15.5 + 2.5 * 2.5).sqrt()).abs() < 1e-12);
+    assert!((disk[2] - 15.5).abs() < 1e-12);
+    // The four items are the rectangle's corners: front-left, front-right, rear-left, rear-right.
+    let (items, pose) = (sim.items(), sim.poses());
+    let corner = |k: usize| [items[4 * k], items[4 * k + 1]];
+    let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    assert!((dist(corner(0), corner(1)) - 2.0).abs() < 1e-9, "width");
+    assert!((dist(corner(0), corner(2)) - 5.0).abs() < 1e-9, "length");
+    let centre = [
+        (corner(0)[0] + corner(3)[0]) / 2.0,
+        (corner(0)[1] + corner(3)[1]) / 2.0,
+    ];
+    assert!(dist(centre, [pose[4], pose[5]]) < 1e-9);
+    let ahead = pose[6].cos() * (corner(0)[0] - pose[4]) + pose[6].sin() * (corner(0)[1] - pose[5]);
+    assert!((ahead - 2.5).abs() < 1e-9, "front-left first: {ahead}");
+    for k in 0..4 {
+        // b_q = |corner − centre|² − R'².
+        let d = dist(corner(k), [item_disk[0], item_disk[1]]);
+        assert!((items[4 * k + 2] - (d * d - item_disk[2] * item_disk[2])).abs() < 1e-6);
+        assert!(items[4 * k + 3] == 0.0 || items[4 * k + 3] == 1.0);
+    }
+    let active = sim.active_rows();
+    let active_items = (0..4).filter(|k| items[4 * k + 3] == 1.0).count();
+    assert_eq!(active[0], active_items as f64);
+    let f = sim.feasibility();
+    assert_eq!(f.len(), 4);
+    assert!(
+        f[0] >= 0.0 && f[1] >= 0.0 && f[2] == 0.0,
+        "certified: {f:?}"
+    );
+    assert!(!sim.backup_law().is_empty());
+
+    let start = |sim: &Simulation| (sim.poses(), sim.obstacle());
+    sim.set_barrier("disk").ok().unwrap();
+    assert_eq!((sim.barrier(), sim.time()), ("disk".to_string(), 0.0));
+    let disk_start = start(&sim);
+    let items = sim.items();
+    assert_eq!(items.len(), 4, "one item: the centre");
+    assert_eq!(&items[..2], &sim.poses()[4..6]);
+    assert_eq!(sim.item_disk(), sim.disk());
+    assert_eq!(sim.items()[2], sim.barriers()[1]);
+    // Choosing the current mode changes nothing; the other one restarts the same start.
+    run_for(&mut sim, 0.5);
+    let t = sim.time();
+    assert!(t > 0.0);
+    sim.set_barrier("disk").ok().unwrap();
+    assert_eq!(sim.time(), t);
+    sim.set_barrier("footprint").ok().unwrap();
+    assert_eq!(sim.time(), 0.0);
+    assert_eq!(start(&sim), disk_start);
+    // A new seed keeps the mode.
+    sim.reset(7.0).ok().unwrap();
+    assert_eq!(sim.barrier(), "footprint");
+    let times = dcbf_web::time_control_periods_in(&models, "disk", "dcbf", "dopri5", 0.4, 1.0, 5.0)
+        .ok()
+        .unwrap();
+    assert_eq!(times.len(), 5);
+}
+
+/// The footprint's promise, from the page's starts at the paper's 40 % noise: the dCBF car's
+/// rectangle never touches the vehicle's (every 0.01 s sample), its corners stay outside their
+/// disk and its QP is never relaxed; the neural ODE's contact shows the check sees contacts.
+#[wasm_bindgen_test(unsupported = test)]
+fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
+    let models = models();
+    let mut node_contacts = 0.0;
+    for seed in [1.0, 2.0, 5.0] {
+        let mut sim = Simulation::new(&models, seed).ok().unwrap();
+        sim.set_noise(0.4).ok().unwrap();
+        sim.set_speed(20.0).ok().unwrap();
+        let mut corner_active = 0;
+        while sim.time() < 10.0 - 1e-9 {
+            sim.step(0.05).ok().unwrap();
+            corner_active += usize::from(sim.active_rows()[0] > 0.0);
+        }
+        let (contacts, min_items, qp) = (sim.contacts(), sim.min_item_barriers(), sim.qp());
+        eprintln!(
+            "seed {seed}, footprint: contacts {contacts:?}, min b_q {min_items:?}, min b {:?},              qp {qp:?}, feasibility {:?}, frames with an active corner row {corner_active}",
+            sim.min_barriers(),
+            sim.feasibility()
+        );
+        assert_eq!(contacts[2], 0.0, "seed {seed}: dCBF contacts");
+        assert!(min_items[1] >= SAFE, "seed {seed}: {min_items:?}");
+        assert!(sim.min_barriers()[1] >= SAFE);
+        assert_eq!(qp[4 + 2], 0.0, "seed {seed}: relaxed samples");
+        assert_eq!(
+            sim.feasibility()[2],
+            0.0,
+            "seed {seed}: uncertified periods"
+        );
+        node_contacts += contacts[0];
+    }
+    assert!(node_contacts > 0.0, "the neural ODE touches the vehicle");
 }
 
 #[wasm_bindgen_test(unsupported = test)]
@@ -135,6 +249,10 @@ fn an_obstacle_dropped_inside_the_unsafe_set_is_handled() {
     let qp = sim.qp();
     eprintln!("qp after the drop: {qp:?}");
     assert!(qp[4] == 0.0 || qp[4] == 1.0, "{qp:?}");
+    // The front corners are inside their disk, and the item readings follow the drop at once.
+    let items = sim.items();
+    assert!(items[2] < 0.0 && items[4 + 2] < 0.0, "{items:?}");
+    assert_eq!(sim.contacts()[3], 0.0, "8 m ahead is not a contact yet");
     run_for(&mut sim, 2.0);
     assert!(sim.min_barriers()[CAR_DCBF] < 0.0);
     assert!(sim.poses().iter().all(|v| v.is_finite()));
@@ -206,7 +324,11 @@ mod bad_input {
             NODE_WEIGHTS,
         ));
         assert!(m.contains("dCBF model"), "{m}");
-        let m = message(Simulation::from_scenario(&models(), b"{\"scenarios\": []}"));
+        let m = message(Simulation::from_scenario(
+            &models(),
+            b"{\"scenarios\": []}",
+            None,
+        ));
         assert!(m.contains("no scenario"), "{m}");
     }
 
@@ -228,6 +350,8 @@ mod bad_input {
             message(sim.set_speed(0.0)),
             message(sim.set_speed(f64::INFINITY)),
             message(sim.set_solver("euler")),
+            message(sim.set_barrier("circle")),
+            message(sim.set_barrier("")),
             message(sim.reset(f64::NAN)),
             message(sim.reset(-1.0)),
             message(sim.reset(1.5)),
@@ -241,13 +365,55 @@ mod bad_input {
             message(dcbf_web::time_control_periods(
                 &models, "nmpc", "dopri5", 0.4, 1.0, 10.0,
             )),
+            message(dcbf_web::time_control_periods_in(
+                &models, "Disk", "dcbf", "dopri5", 0.4, 1.0, 10.0,
+            )),
         ] {
             assert!(m.contains("must be"), "{m}");
         }
         assert_eq!(sim.poses(), poses);
         assert_eq!(sim.obstacle(), obstacle);
         assert_eq!(sim.scan(0.0).ok().unwrap(), scan);
+        assert_eq!(sim.barrier(), "footprint");
         assert!(sim.step(0.1).ok().unwrap() <= 1);
+    }
+
+    /// A scenario file's start is checked against the chosen mode's start set; a mode name
+    /// that is not one is an error; a start outside the other mode's set keeps the mode.
+    #[wasm_bindgen_test]
+    fn scenario_starts_are_checked_against_the_barrier_mode() {
+        let models = models();
+        let file = |px: f64, py: f64| {
+            format!(
+                "{{\"scenarios\": [{{\"ego\": {{\"px\": {px}, \"py\": {py}, \"theta\": 0, \"v\": 10}},                  \"obstacle\": {{\"x\": 0, \"y\": 0, \"v\": 10}}}}]}}"
+            )
+        };
+        let far = file(-40.0, 0.0);
+        let sim = Simulation::from_scenario(&models, far.as_bytes(), None)
+            .ok()
+            .unwrap();
+        assert_eq!(sim.barrier(), "footprint");
+        let sim = Simulation::from_scenario(&models, far.as_bytes(), Some("disk".into()))
+            .ok()
+            .unwrap();
+        assert_eq!(sim.barrier(), "disk");
+        let m = message(Simulation::from_scenario(
+            &models,
+            far.as_bytes(),
+            Some("box".into()),
+        ));
+        assert!(m.contains("must be"), "{m}");
+        // The centre 15.6 m behind the disk's centre is outside the paper's disk (r = 15.5) but
+        // its front corners are inside the footprint's (15.70 m).
+        let near = file(-15.6, -12.0);
+        let m = message(Simulation::from_scenario(&models, near.as_bytes(), None));
+        assert!(m.contains("unsafe start"), "{m}");
+        let mut sim = Simulation::from_scenario(&models, near.as_bytes(), Some("disk".into()))
+            .ok()
+            .unwrap();
+        let m = message(sim.set_barrier("footprint"));
+        assert!(m.contains("outside the footprint mode's start set"), "{m}");
+        assert_eq!(sim.barrier(), "disk");
     }
 
     #[wasm_bindgen_test]
