@@ -11,14 +11,15 @@
 //! nearer, so every `g_q(τ; z(s), t + s) = g_q(τ + s; z, t) + m_q(τ + s) − m_q(τ)` grows with
 //! `s`: the law satisfies `ḣ_q + α h_q ≥ 0` with room.
 //!
-//! [`Certificate`] finds the local minima of `τ ↦ g_q` that matter: `g` is continuous, smooth
-//! between the times where the laws change form (the steering ramp entering its band, the
-//! steering end, the coast speed entering its band), up to the horizon `τ_H` past which the
-//! motion is its limit (at rest, or straight at constant speed), where `g` is a quadratic in
-//! time, minimised in closed form. A
-//! scan on a grid with exact slopes (a dual number in `τ`) brackets the minima and a safeguarded
-//! secant refines them; between periods they are tracked by descending from where they were.
-//! Each minimum near the infimum becomes a first-order CBF row in `u̇`,
+//! [`Certificate::minima`] finds the local minima of `τ ↦ g_q`: `g` is continuous, smooth
+//! between the times where the laws change form (the steering ramp entering its band, the coast
+//! speed entering its band), up to the horizon `τ_H` past which the motion is its limit (at rest,
+//! or straight at constant speed), where `g` is a quadratic in time, minimised in closed form.
+//! Before it, a grid (0.1 s apart near now, up to 1 s apart far out) brackets the minima, and
+//! those near zero are refined by Brent's method (there the row's gradient must be the
+//! envelope's). The search is stateless — done afresh at every evaluation of the filter — because
+//! a minimum far in the future can move fast: holding the steering, the stop point of a car at
+//! speed swings by metres per degree. Each minimum becomes a first-order CBF row in `u̇`,
 //! `∂g/∂u · u̇ + (∂g/∂x · h(x, u) + ∂g/∂t + α g) ≥ 0`, with the gradient at fixed `τ` for an
 //! interior minimum (the envelope theorem) and with the boundary's time moving with the state at
 //! a boundary.
@@ -27,9 +28,6 @@ use super::backup::{BackupLaw, Rollout, RolloutPoint};
 use super::dual::Dn;
 use crate::hocbf::{item_chain, Item};
 use crate::real::Real;
-
-/// The scan's scalar: a value and its slope in `τ`.
-type D1 = Dn<1>;
 
 /// The certificate's numbers.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,14 +38,16 @@ pub struct CertificateTuning {
     pub gain: f64,
     /// `ε`: the margin at `τ = 0`, a fraction of the item's scale `S_q`.
     pub margin: f64,
+    /// `η < ε`: the certificate's rows keep `h_q ≥ −η S_q` rather than `h_q ≥ 0`: the QP stays
+    /// feasible (the law still satisfies every row, the dCBF rows with room `ε − η`) a little
+    /// outside the certified set too, where an integrator's trial states land.
+    pub tolerance: f64,
     /// `μ`: the margin's growth rate at `τ = 0`, a fraction of `S_q` per second.
     pub margin_rate: f64,
     /// `T`: the margin's growth time, s.
     pub margin_time: f64,
     /// The scan ends where the law's remaining motion is below this, m.
     pub residual: f64,
-    /// Minima within this fraction of `S_q` of the infimum get a row.
-    pub row_window: f64,
 }
 
 impl Default for CertificateTuning {
@@ -55,11 +55,11 @@ impl Default for CertificateTuning {
         Self {
             theta_floor: 2.0,
             gain: 2.0,
-            margin: 1e-3,
-            margin_rate: 1e-3,
+            margin: 2e-2,
+            tolerance: 1e-2,
+            margin_rate: 1e-2,
             margin_time: 5.0,
             residual: 1e-6,
-            row_window: 0.05,
         }
     }
 }
@@ -146,8 +146,8 @@ struct Segment {
     hi_b: Boundary,
 }
 
-/// `(g, ∂g/∂τ)` at `τ`.
-type Slope = (f64, f64);
+/// Minima whose value is below this fraction of `S_q` are refined to the exact minimiser.
+const REFINE_BELOW: f64 = 0.25;
 
 impl<'a> Certificate<'a> {
     /// `g_q` at a rollout point at `τ` (time `t_abs = t + τ`).
@@ -183,23 +183,14 @@ impl<'a> Certificate<'a> {
         (grow * (t.margin_rate * t.margin_time) + t.margin) * item_scale(item)
     }
 
-    /// The law's rollout for the scan: a dual number in `τ` gives exact slopes.
-    pub fn rollout(&self, x: &[f64; 4], u: &[f64; 2]) -> Rollout<D1> {
-        let c = |v: f64| D1::cst(v);
-        Rollout::new(
-            self.law,
-            self.wheelbase,
-            [c(x[0]), c(x[1]), c(x[2]), c(x[3])],
-            [c(u[0]), c(u[1])],
-        )
+    /// The law's rollout from `(x, u)`.
+    pub fn rollout(&self, x: &[f64; 4], u: &[f64; 2]) -> Rollout<f64> {
+        Rollout::new(self.law, self.wheelbase, *x, *u)
     }
 
-    /// `(g, ∂g/∂τ)` at `τ`.
-    fn slope(&self, r: &Rollout<D1>, item: &Item, t: f64, tau: f64) -> Slope {
-        let tv = D1::var(tau, 0);
-        let p = r.at(&tv);
-        let g = self.g_at(item, &p, &(tv + t), &tv, false);
-        (g.re, g.eps[0])
+    /// `g` at `τ` of an `f64` rollout.
+    fn value(&self, r: &Rollout<f64>, item: &Item, t: f64, tau: f64) -> f64 {
+        self.g_at(item, &r.at(&tau), &(t + tau), &tau, false)
     }
 
     /// The minimum over `σ ≥ 0` of the limit motion from `τ_H`, and whether it lies inside
@@ -237,13 +228,13 @@ impl<'a> Certificate<'a> {
         }
     }
 
-    fn segments(&self, r: &Rollout<D1>, tau_h: f64) -> Vec<Segment> {
+    fn segments(&self, r: &Rollout<f64>, tau_h: f64) -> Vec<Segment> {
         let mut cuts = vec![(0.0, Boundary::Now), (tau_h, Boundary::Horizon)];
-        // The steering end is not a kink (there `δ̇` is 10⁻⁹ of its scale): the law's form
+        // The steering end is not a kink (there `δ̇` is 10⁻⁶ of its scale): the law's form
         // changes only where a rate's derivative jumps.
         for (t, b) in [
-            (r.t_steer_band().re, Boundary::SteerBand),
-            (r.t_speed_band().re, Boundary::SpeedBand),
+            (*r.t_steer_band(), Boundary::SteerBand),
+            (*r.t_speed_band(), Boundary::SpeedBand),
         ] {
             if t > 0.0 && t < tau_h {
                 cuts.push((t, b));
@@ -261,326 +252,260 @@ impl<'a> Certificate<'a> {
             .collect()
     }
 
-    /// The minimum of `g` on `[a, b]` inside a segment, given `g'(a) < 0 < g'(b)`: a secant on
-    /// the slope, safeguarded by bisection.
-    #[allow(clippy::too_many_arguments)]
-    fn bracketed(
+    /// The minimiser of `g` on `[a, c]` around `b` (`g(b) ≤ g(a), g(c)`), by Brent's method.
+    fn brent(
         &self,
-        r: &Rollout<D1>,
+        r: &Rollout<f64>,
         item: &Item,
         t: f64,
-        mut a: (f64, Slope),
-        mut b: (f64, Slope),
+        (mut a, mut c): (f64, f64),
+        (b, fb): (f64, f64),
     ) -> (f64, f64) {
-        let mut best = if a.1 .0 < b.1 .0 {
-            (a.0, a.1 .0)
-        } else {
-            (b.0, b.1 .0)
-        };
-        for _ in 0..40 {
-            let (sa, sb) = (a.1 .1, b.1 .1);
-            let mut tau = a.0 - sa * (b.0 - a.0) / (sb - sa);
-            let w = b.0 - a.0;
-            if !(tau > a.0 + 0.05 * w && tau < b.0 - 0.05 * w) {
-                tau = 0.5 * (a.0 + b.0);
-            }
-            let s = self.slope(r, item, t, tau);
-            if s.0 < best.1 {
-                best = (tau, s.0);
-            }
-            if s.1 < 0.0 {
-                a = (tau, s);
-            } else {
-                b = (tau, s);
-            }
-            if b.0 - a.0 < 1e-9 || s.1.abs() < 1e-10 * item_scale(item) {
+        const GOLD: f64 = 0.381_966_011_250_105;
+        let g = |tau: f64| self.value(r, item, t, tau);
+        let (mut x, mut w, mut v) = (b, b, b);
+        let (mut fx, mut fw, mut fv) = (fb, fb, fb);
+        let (mut d, mut e) = (0.0_f64, 0.0_f64);
+        for _ in 0..60 {
+            let m = 0.5 * (a + c);
+            let tol = 1e-9 * x.abs() + 1e-9;
+            if (x - m).abs() <= 2.0 * tol - 0.5 * (c - a) {
                 break;
             }
-        }
-        best
-    }
-
-    /// Descends from `tau` (in segment `i`) to a local minimum, across kinks where `g` keeps
-    /// falling: an interior minimum, a kink, or the tail's minimum.
-    #[allow(clippy::too_many_arguments)]
-    fn descend(
-        &self,
-        r: &Rollout<D1>,
-        item: &Item,
-        t: f64,
-        tau: f64,
-        mut i: usize,
-        segments: &[Segment],
-        tail: (f64, bool),
-        max_walk: f64,
-        out: &mut Vec<Found>,
-    ) {
-        let origin = tau;
-        let kink = |b: Boundary, tau: f64, value: f64| Found {
-            candidate: Candidate::At(b),
-            tau,
-            value,
-        };
-        let mut ends = self.end_slopes(r, item, t, &segments[i]);
-        let seg = segments[i];
-        let tau = tau.clamp(seg.lo, seg.hi);
-        let start = if tau == seg.lo {
-            ends.0
-        } else if tau == seg.hi {
-            ends.1
-        } else {
-            self.slope(r, item, t, tau)
-        };
-        let dir = if start.1 < 0.0 { 1.0 } else { -1.0 };
-        let (mut a, mut s_a) = (tau, start);
-        let mut step = 0.02_f64;
-        loop {
-            let seg = segments[i];
-            let next = a + dir * step;
-            if dir > 0.0 && next >= seg.hi {
-                let at_hi = ends.1;
-                if at_hi.1 > 0.0 {
-                    out.push(self.interior(r, item, t, (a, s_a), (seg.hi, at_hi)));
-                    return;
+            let mut golden = true;
+            if e.abs() > tol {
+                // A parabola through x, w, v.
+                let r1 = (x - w) * (fx - fv);
+                let q1 = (x - v) * (fx - fw);
+                let mut p = (x - v) * q1 - (x - w) * r1;
+                let mut q = 2.0 * (q1 - r1);
+                if q > 0.0 {
+                    p = -p;
                 }
-                // Still falling at the end: into the next segment, or a minimum at the kink.
-                if i + 1 < segments.len() {
-                    let next_ends = self.end_slopes(r, item, t, &segments[i + 1]);
-                    if next_ends.0 .1 < 0.0 {
-                        i += 1;
-                        ends = next_ends;
-                        (a, s_a) = (segments[i].lo, ends.0);
-                        step = 0.02;
-                        continue;
-                    }
-                    out.push(kink(seg.hi_b, seg.hi, at_hi.0));
-                } else if tail.1 {
-                    out.push(Found {
-                        candidate: Candidate::Tail,
-                        tau: seg.hi,
-                        value: tail.0,
-                    });
+                q = q.abs();
+                if p.abs() < (0.5 * q * e).abs() && p > q * (a - x) && p < q * (c - x) {
+                    e = d;
+                    d = p / q;
+                    golden = false;
+                }
+            }
+            if golden {
+                e = if x < m { c - x } else { a - x };
+                d = GOLD * e;
+            }
+            let u = if d.abs() >= tol {
+                x + d
+            } else {
+                x + tol.copysign(d)
+            };
+            let fu = g(u);
+            if fu <= fx {
+                if u < x {
+                    c = x;
                 } else {
-                    out.push(kink(seg.hi_b, seg.hi, at_hi.0));
+                    a = x;
                 }
-                return;
-            }
-            if dir < 0.0 && next <= seg.lo {
-                let at_lo = ends.0;
-                if at_lo.1 < 0.0 {
-                    out.push(self.interior(r, item, t, (seg.lo, at_lo), (a, s_a)));
-                    return;
-                }
-                if i > 0 {
-                    let prev_ends = self.end_slopes(r, item, t, &segments[i - 1]);
-                    if prev_ends.1 .1 > 0.0 {
-                        i -= 1;
-                        ends = prev_ends;
-                        (a, s_a) = (segments[i].hi, ends.1);
-                        step = 0.02;
-                        continue;
-                    }
-                }
-                out.push(kink(seg.lo_b, seg.lo, at_lo.0));
-                return;
-            }
-            let s_n = self.slope(r, item, t, next);
-            if (dir > 0.0 && s_n.1 >= 0.0) || (dir < 0.0 && s_n.1 <= 0.0) {
-                let (lo, hi) = if dir > 0.0 {
-                    ((a, s_a), (next, s_n))
+                (v, fv, w, fw, x, fx) = (w, fw, x, fx, u, fu);
+            } else {
+                if u < x {
+                    a = u;
                 } else {
-                    ((next, s_n), (a, s_a))
-                };
-                out.push(self.interior(r, item, t, lo, hi));
-                return;
+                    c = u;
+                }
+                if fu <= fw || w == x {
+                    (v, fv, w, fw) = (w, fw, u, fu);
+                } else if fu <= fv || v == x || v == w {
+                    (v, fv) = (u, fu);
+                }
             }
-            a = next;
-            s_a = s_n;
-            if (a - origin).abs() > max_walk {
-                return;
-            }
-            // Doubling, but never past the scan's grid spacing (a dip narrower than the step
-            // could be stepped over).
-            step = (2.0 * step).min(0.1);
         }
+        (x, fx)
     }
 
-    fn interior(
-        &self,
-        r: &Rollout<D1>,
-        item: &Item,
-        t: f64,
-        lo: (f64, Slope),
-        hi: (f64, Slope),
-    ) -> Found {
-        let (tau, value) = self.bracketed(r, item, t, lo, hi);
-        Found {
-            candidate: Candidate::Interior(tau),
-            tau,
-            value,
-        }
-    }
-
-    /// `(g, ∂g/∂τ)` just inside each end of a segment (the one-sided slopes at the kinks).
-    fn end_slopes(&self, r: &Rollout<D1>, item: &Item, t: f64, seg: &Segment) -> (Slope, Slope) {
-        let eps = 1e-9 * (seg.hi - seg.lo).min(1.0);
-        (
-            self.slope(r, item, t, seg.lo + eps),
-            self.slope(r, item, t, seg.hi - eps),
-        )
-    }
-
-    /// Every local minimum of item `q`'s `g` from the rollout at time `t` (a grid with slopes
-    /// brackets them), and the tail's.
-    pub fn scan(&self, r: &Rollout<D1>, item: &Item, t: f64, out: &mut Vec<Found>) {
-        out.clear();
-        let tau_h = r.horizon(self.tuning.residual).re;
+    /// Every local minimum of each item's `g` from the rollout at time `t` (`outs[q]` for
+    /// `items[q]`): on a grid, at the kinks, and the tail's; those below a quarter of the item's
+    /// scale refined to the exact minimiser.
+    pub fn minima(&self, r: &Rollout<f64>, items: &[Item], t: f64, outs: &mut [Vec<Found>]) {
+        let tau_h = r.horizon(self.tuning.residual);
         let segments = self.segments(r, tau_h);
-        let ends: Vec<(Slope, Slope)> = segments
-            .iter()
-            .map(|seg| self.end_slopes(r, item, t, seg))
-            .collect();
-        let (tail, tail_inside) = self.tail_min(r, item, &D1::cst(t), &D1::cst(tau_h));
-        for (i, (seg, &(at_lo, at_hi))) in segments.iter().zip(&ends).enumerate() {
-            // A kink is a minimum when `g` falls into it and rises out of it.
-            let falls_in = i == 0 || ends[i - 1].1 .1 <= 0.0;
-            if falls_in && at_lo.1 >= 0.0 {
-                out.push(Found {
-                    candidate: Candidate::At(seg.lo_b),
-                    tau: seg.lo,
-                    value: at_lo.0,
-                });
-            }
-            // Grid: 0.1 s apart near the start, wider later.
-            let mut prev = (seg.lo, at_lo);
+        // The grid: every segment's ends and points 0.1 s apart near now, wider later; each node
+        // knows its segment (a kink's node closes one segment and opens the next).
+        let mut taus: Vec<(f64, usize)> = Vec::with_capacity(64);
+        for (k, seg) in segments.iter().enumerate() {
             let mut tau = seg.lo;
-            loop {
-                tau += (0.1 + 0.05 * tau).min(0.5);
-                let last = tau >= seg.hi;
-                let s = if last {
-                    at_hi
-                } else {
-                    self.slope(r, item, t, tau)
-                };
-                let here = if last { seg.hi } else { tau };
-                if prev.1 .1 < 0.0 && s.1 >= 0.0 {
-                    let (tm, value) = self.bracketed(r, item, t, prev, (here, s));
-                    out.push(Found {
-                        candidate: Candidate::Interior(tm),
-                        tau: tm,
-                        value,
-                    });
+            taus.push((tau, k));
+            // Right after a kink the laws' fast exponentials act (the steering band's decays in
+            // a few hundredths of a second): finer there.
+            for dt in [0.005, 0.02, 0.05] {
+                if seg.lo + dt < seg.hi.min(seg.lo + 0.1) {
+                    taus.push((seg.lo + dt, k));
                 }
-                if last {
+            }
+            loop {
+                tau += (0.1 + 0.1 * tau).min(1.0);
+                if tau >= seg.hi {
                     break;
                 }
-                prev = (here, s);
+                taus.push((tau, k));
             }
-            // The horizon: a minimum when the limit motion does not fall further.
-            if i + 1 == segments.len() && at_hi.1 < 0.0 && !tail_inside {
-                out.push(Found {
-                    candidate: Candidate::At(seg.hi_b),
-                    tau: seg.hi,
-                    value: at_hi.0,
+        }
+        if let Some(last) = segments.last() {
+            taus.push((last.hi, segments.len() - 1));
+        }
+        if taus.is_empty() {
+            taus.push((0.0, 0));
+        }
+        let points: Vec<RolloutPoint<f64>> = taus.iter().map(|&(tau, _)| r.at(&tau)).collect();
+        for (item, out) in items.iter().zip(outs.iter_mut()) {
+            out.clear();
+            let vals: Vec<f64> = taus
+                .iter()
+                .zip(&points)
+                .map(|(&(tau, _), p)| self.g_at(item, p, &(t + tau), &tau, false))
+                .collect();
+            let (tail, tail_inside) = self.tail_min(r, item, &t, &tau_h);
+            let n = vals.len();
+            let scale = item_scale(item);
+            for j in 0..n {
+                let left = j == 0 || vals[j] <= vals[j - 1];
+                let right = if j + 1 == n {
+                    !tail_inside
+                } else {
+                    vals[j] <= vals[j + 1]
+                };
+                if !(left && right) {
+                    continue;
+                }
+                let (tau, k) = taus[j];
+                // A node on a segment's end is a kink (or now, or the horizon).
+                let boundary = segments.get(k).and_then(|seg| {
+                    if tau == seg.lo {
+                        Some(seg.lo_b)
+                    } else if tau == seg.hi {
+                        Some(seg.hi_b)
+                    } else {
+                        None
+                    }
                 });
+                let found = match boundary {
+                    _ if segments.is_empty() => Found {
+                        candidate: Candidate::At(Boundary::Now),
+                        tau,
+                        value: vals[j],
+                    },
+                    Some(b) => Found {
+                        candidate: Candidate::At(b),
+                        tau,
+                        value: vals[j],
+                    },
+                    None if vals[j] < REFINE_BELOW * scale => {
+                        let (tm, value) =
+                            self.brent(r, item, t, (taus[j - 1].0, taus[j + 1].0), (tau, vals[j]));
+                        Found {
+                            candidate: Candidate::Interior(tm),
+                            tau: tm,
+                            value,
+                        }
+                    }
+                    None => {
+                        // Far from zero one parabolic step is enough: the row's slope error is
+                        // then small against its `α g`.
+                        let (t0, t1, t2) = (taus[j - 1].0, tau, taus[j + 1].0);
+                        let (f0, f1, f2) = (vals[j - 1], vals[j], vals[j + 1]);
+                        let num = (t1 - t0).powi(2) * (f1 - f2) - (t1 - t2).powi(2) * (f1 - f0);
+                        let den = (t1 - t0) * (f1 - f2) - (t1 - t2) * (f1 - f0);
+                        let tp = if den != 0.0 { t1 - 0.5 * num / den } else { t1 };
+                        let (tm, value) = if tp > t0 && tp < t2 {
+                            let fp = self.value(r, item, t, tp);
+                            if fp < f1 {
+                                (tp, fp)
+                            } else {
+                                (t1, f1)
+                            }
+                        } else {
+                            (t1, f1)
+                        };
+                        Found {
+                            candidate: Candidate::Interior(tm),
+                            tau: tm,
+                            value,
+                        }
+                    }
+                };
+                out.push(found);
             }
-        }
-        if tail_inside {
-            out.push(Found {
-                candidate: Candidate::Tail,
-                tau: tau_h,
-                value: tail.re,
-            });
-        }
-        if out.is_empty() {
-            // No segment (the law is at its limit already) and the tail rises: the minimum is now.
-            let s = self.slope(r, item, t, 0.0);
-            out.push(Found {
-                candidate: Candidate::At(Boundary::Now),
-                tau: 0.0,
-                value: s.0,
-            });
-        }
-        out.sort_by(|a, b| a.tau.total_cmp(&b.tau));
-        out.dedup_by(|a, b| a.candidate == b.candidate);
-    }
-
-    /// The minima near those found `elapsed` seconds earlier (`seeds`), at the state of the
-    /// rollout `r` at time `t`: each is re-found by descending from where it was.
-    pub fn track(
-        &self,
-        r: &Rollout<D1>,
-        item: &Item,
-        t: f64,
-        elapsed: f64,
-        seeds: &[Found],
-        out: &mut Vec<Found>,
-    ) {
-        out.clear();
-        let tau_h = r.horizon(self.tuning.residual).re;
-        let segments = self.segments(r, tau_h);
-        let (tail_value, tail_inside) = self.tail_min(r, item, &D1::cst(t), &D1::cst(tau_h));
-        let tail = (tail_value.re, tail_inside);
-        if segments.is_empty() {
-            // The law is at its limit already: only now and the tail remain.
-            let s = self.slope(r, item, t, 0.0);
-            out.push(Found {
-                candidate: Candidate::At(Boundary::Now),
-                tau: 0.0,
-                value: s.0,
-            });
             if tail_inside {
                 out.push(Found {
                     candidate: Candidate::Tail,
                     tau: tau_h,
-                    value: tail.0,
+                    value: tail,
                 });
             }
-            return;
+            out.dedup_by(|a, b| a.candidate == b.candidate);
         }
-        let inside = |t: f64| Some(t).filter(|&t| t > 0.0 && t < tau_h);
-        let boundary_tau = |b: Boundary| match b {
-            Boundary::Now => Some(0.0),
-            Boundary::SteerBand => inside(r.t_steer_band().re),
-            Boundary::SpeedBand => inside(r.t_speed_band().re),
-            Boundary::Horizon => Some(tau_h),
-        };
-        // Every seed, and now (a minimum can always appear at the current state).
-        // Interior minima are sought from where they were in time and where they were along
-        // the horizon (a minimum can move either way as the state changes); a minimum near now
-        // within half a second.
-        let mut starts: Vec<(f64, f64)> = Vec::with_capacity(2 * seeds.len() + 1);
-        for s in seeds {
-            match s.candidate {
-                Candidate::Tail => starts.push((tau_h, f64::INFINITY)),
-                Candidate::At(b) => starts.push((boundary_tau(b).unwrap_or(0.0), f64::INFINITY)),
-                Candidate::Interior(tau) => {
-                    let shifted = (tau - elapsed).clamp(0.0, tau_h);
-                    starts.push((shifted, f64::INFINITY));
-                    if (tau.min(tau_h) - shifted).abs() > 0.01 {
-                        starts.push((tau.min(tau_h), f64::INFINITY));
-                    }
-                }
-            }
-        }
-        starts.push((0.0, 0.5));
-        for (tau, walk) in starts {
-            // The segment holding `τ` (a kink is descended from both sides).
-            for (k, g) in segments.iter().enumerate() {
-                if tau >= g.lo && tau <= g.hi {
-                    self.descend(r, item, t, tau, k, &segments, tail, walk, out);
-                }
-            }
-        }
-        out.sort_by(|a, b| a.tau.total_cmp(&b.tau));
-        out.dedup_by(|a, b| match (a.candidate, b.candidate) {
-            (Candidate::Interior(x), Candidate::Interior(y)) => (x - y).abs() < 1e-7,
-            (x, y) => x == y,
-        });
     }
 
-    /// The CBF row of a minimum: `(a, c)` with `a · u̇ + c ≥ 0`, from the state `(x, u)` at
-    /// time `t` (`xdot = h(x, u)`).
+    /// The CBF rows of the items' minima (`found[q]` for `items[q]`): `(a, c)` with
+    /// `a · u̇ + c ≥ 0`, from the state `(x, u)` at time `t` (`xdot = h(x, u)`), appended to
+    /// `out` item by item. One dual-number rollout serves them all.
+    #[allow(clippy::too_many_arguments)]
+    pub fn rows_items(
+        &self,
+        items: &[Item],
+        x: &[f64; 4],
+        u: &[f64; 2],
+        xdot: &[f64; 4],
+        t: f64,
+        found: &[Vec<Found>],
+        out: &mut Vec<([f64; 2], f64)>,
+    ) {
+        if found.iter().all(|f| f.is_empty()) {
+            return;
+        }
+        type D3 = Dn<3>;
+        let xd: [D3; 4] = std::array::from_fn(|i| D3::new(x[i], [0.0, 0.0, xdot[i]]));
+        let ud = [
+            D3::new(u[0], [1.0, 0.0, 0.0]),
+            D3::new(u[1], [0.0, 1.0, 0.0]),
+        ];
+        let td = D3::new(t, [0.0, 0.0, 1.0]);
+        let r = Rollout::new(self.law, self.wheelbase, xd, ud);
+        for (item, fq) in items.iter().zip(found) {
+            let floor = self.tuning.tolerance * item_scale(item);
+            for f in fq {
+                let g = self.value_generic(&r, item, &td, f);
+                out.push((
+                    [g.eps[0], g.eps[1]],
+                    g.eps[2] + self.tuning.gain * (g.re + floor),
+                ));
+            }
+        }
+    }
+
+    /// The CBF rows of `item`'s minima `found` (see [`Self::rows_items`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn rows(
+        &self,
+        item: &Item,
+        x: &[f64; 4],
+        u: &[f64; 2],
+        xdot: &[f64; 4],
+        t: f64,
+        found: &[Found],
+        out: &mut Vec<([f64; 2], f64)>,
+    ) {
+        self.rows_items(
+            std::slice::from_ref(item),
+            x,
+            u,
+            xdot,
+            t,
+            &[found.to_vec()],
+            out,
+        );
+    }
+
+    /// The CBF row of one minimum (see [`Self::rows`]).
     pub fn row(
         &self,
         item: &Item,
@@ -590,14 +515,9 @@ impl<'a> Certificate<'a> {
         t: f64,
         found: &Found,
     ) -> ([f64; 2], f64) {
-        type D3 = Dn<3>;
-        let e = |v: f64, d: [f64; 3]| D3::new(v, d);
-        let xd: [D3; 4] = std::array::from_fn(|i| e(x[i], [0.0, 0.0, xdot[i]]));
-        let ud = [e(u[0], [1.0, 0.0, 0.0]), e(u[1], [0.0, 1.0, 0.0])];
-        let td = e(t, [0.0, 0.0, 1.0]);
-        let r = Rollout::new(self.law, self.wheelbase, xd, ud);
-        let g = self.value_generic(&r, item, &td, found);
-        ([g.eps[0], g.eps[1]], g.eps[2] + self.tuning.gain * g.re)
+        let mut out = Vec::with_capacity(1);
+        self.rows(item, x, u, xdot, t, std::slice::from_ref(found), &mut out);
+        out[0]
     }
 
     /// `g` at a minimum, generic: interior minima at their fixed `τ`, boundaries at their own

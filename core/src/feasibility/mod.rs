@@ -50,6 +50,9 @@ pub struct FeasibilityConfig {
     /// The current law is kept at a period's start while its score (the smallest `h_q / S_q`)
     /// is at least this.
     pub keep_score: f64,
+    /// After a search of the library kept the current law (no other was better), the next
+    /// searches wait this many periods unless the current law's score falls below zero.
+    pub search_pause: usize,
 }
 
 impl Default for FeasibilityConfig {
@@ -59,6 +62,7 @@ impl Default for FeasibilityConfig {
             laws: LawTuning::default(),
             certificate: CertificateTuning::default(),
             keep_score: 0.02,
+            search_pause: 5,
         }
     }
 }
@@ -81,9 +85,9 @@ pub struct Verdict {
 struct Selected {
     law: BackupLaw,
     index: usize,
-    t_start: f64,
-    seeds: Vec<Vec<Found>>,
     score: f64,
+    /// Periods to wait before searching the library again.
+    pause: usize,
 }
 
 /// The feasibility rows of a filter: the certificate of the law in force, per item.
@@ -98,8 +102,10 @@ pub struct Feasibility {
     /// The control bounds the laws stay inside.
     pub bounds: ControlBounds,
     selected: Option<Selected>,
-    found: Vec<Found>,
-    /// Periods that started with no law certifying the state (the rows then only push back).
+    found: Vec<Vec<Found>>,
+    rows: Vec<([f64; 2], f64)>,
+    /// Periods that started with no law certifying the state to within the rows' tolerance
+    /// (`h ≥ −η S` for every item; the rows then only push back).
     pub uncertified_periods: usize,
 }
 
@@ -118,6 +124,7 @@ impl Feasibility {
             bounds,
             selected: None,
             found: Vec::new(),
+            rows: Vec::new(),
             uncertified_periods: 0,
         }
     }
@@ -150,25 +157,21 @@ impl Feasibility {
         x: &[f64; 4],
         u: &[f64; 2],
         t: f64,
-    ) -> (Vec<Vec<Found>>, f64, usize) {
+    ) -> (f64, usize) {
         let cert = self.certificate(law, gains);
         let r = cert.rollout(x, u);
-        let mut seeds = Vec::with_capacity(self.items.len());
+        let mut seeds = vec![Vec::new(); self.items.len()];
+        cert.minima(&r, &self.items, t, &mut seeds);
         let (mut score, mut worst) = (f64::INFINITY, 0);
-        let mut found = Vec::new();
-        for (q, item) in self.items.iter().enumerate() {
-            cert.scan(&r, item, t, &mut found);
+        for (q, (item, found)) in self.items.iter().zip(&seeds).enumerate() {
             let h = found.iter().map(|f| f.value).fold(f64::INFINITY, f64::min);
             let s = h / item_scale(item);
             if s < score {
                 score = s;
                 worst = q;
             }
-            // Every local minimum is tracked through the period (any of them can become the
-            // smallest); rows go to those near the smallest.
-            seeds.push(found.clone());
         }
-        (seeds, score, worst)
+        (score, worst)
     }
 
     /// The best law of the library at `(x, u, t)`.
@@ -182,7 +185,7 @@ impl Feasibility {
         };
         for (i, spec) in self.config.library.iter().enumerate() {
             let law = spec.resolve(&self.config.laws, &self.bounds, x[3], *u, &obstacles);
-            let (_, score, item) = self.scan_law(law, gains, x, u, t);
+            let (score, item) = self.scan_law(law, gains, x, u, t);
             if score > best.score {
                 best = Verdict {
                     best: i,
@@ -201,33 +204,36 @@ impl Feasibility {
     /// the library and the current one.
     pub fn begin_period(&mut self, x: &[f64; 4], u: &[f64; 2], t: f64, gains: Gains) {
         let keep = self.config.keep_score;
-        let select = |law: BackupLaw, index: usize, me: &Self| {
-            let (seeds, score, _) = me.scan_law(law, gains, x, u, t);
+        let select = |law: BackupLaw, index: usize, pause: usize, me: &Self| {
+            let (score, _) = me.scan_law(law, gains, x, u, t);
             Selected {
                 law,
                 index,
-                t_start: t,
-                seeds,
                 score,
+                pause,
             }
         };
         let better =
             |a: &Option<Selected>, b: &Selected| a.as_ref().is_none_or(|a| b.score > a.score);
-        let current = self
-            .selected
-            .take()
-            .map(|cur| select(cur.law, cur.index, self));
+        let previous = self.selected.take();
+        let current = previous.map(|cur| select(cur.law, cur.index, cur.pause, self));
         if let Some(cur) = &current {
-            if cur.score >= keep && cur.law.transient_free() {
-                self.selected = current;
+            // Kept without a search while comfortable (a transient-free law), or while certified
+            // and a search found nothing better lately.
+            let paused = cur.pause > 0 && cur.score >= -self.config.certificate.tolerance;
+            if (cur.score >= keep && cur.law.transient_free()) || paused {
+                let mut cur = cur.clone();
+                cur.pause = cur.pause.saturating_sub(1);
+                self.selected = Some(cur);
                 return;
             }
         }
+        let current_index = current.as_ref().map(|c| c.index);
         let obstacles = self.obstacles();
         let (mut best, mut cheap): (Option<Selected>, Option<Selected>) = (None, None);
         for (i, spec) in self.config.library.iter().enumerate() {
             let law = spec.resolve(&self.config.laws, &self.bounds, x[3], *u, &obstacles);
-            let s = select(law, i, self);
+            let s = select(law, i, 0, self);
             if law.transient_free() && better(&cheap, &s) {
                 cheap = Some(s.clone());
             }
@@ -244,8 +250,17 @@ impl Feasibility {
         if cheap.as_ref().is_some_and(|c| c.score >= keep) {
             best = cheap;
         }
-        if best.as_ref().is_some_and(|b| b.score < 0.0) {
-            self.uncertified_periods += 1;
+        if let Some(b) = best.as_mut() {
+            // The rows keep the certificate above −η (see `CertificateTuning::tolerance`).
+            if b.score < -self.config.certificate.tolerance {
+                self.uncertified_periods += 1;
+            }
+            // Nothing better than the law in force: look again only in a while.
+            b.pause = if Some(b.index) == current_index {
+                self.config.search_pause
+            } else {
+                0
+            };
         }
         self.selected = best;
     }
@@ -266,8 +281,8 @@ impl Feasibility {
     }
 
     /// Appends the certificate's rows at `(x, u, t)` in the form `G ŷ ≤ h` (`−a · ŷ ≤ c`), one
-    /// per candidate near each item's infimum; returns how many. Nothing before the first
-    /// [`Self::begin_period`].
+    /// per local minimum of each item's certificate (found afresh at this state); returns how
+    /// many. Nothing before the first [`Self::begin_period`].
     pub fn append_rows(
         &mut self,
         x: &[f64; 4],
@@ -278,27 +293,24 @@ impl Feasibility {
         g: &mut Vec<f64>,
         h: &mut Vec<f64>,
     ) -> usize {
-        let Some(sel) = self.selected.take() else {
+        let Some(law) = self.selected.as_ref().map(|s| s.law) else {
             return 0;
         };
         let mut found = std::mem::take(&mut self.found);
-        let cert = self.certificate(sel.law, gains);
+        let mut rows = std::mem::take(&mut self.rows);
+        let cert = self.certificate(law, gains);
         let r = cert.rollout(x, u);
-        let elapsed = t - sel.t_start;
-        let mut n = 0;
-        for (item, seeds) in self.items.iter().zip(&sel.seeds) {
-            cert.track(&r, item, t, elapsed, seeds, &mut found);
-            let hq = found.iter().map(|f| f.value).fold(f64::INFINITY, f64::min);
-            let window = cert.tuning.row_window * item_scale(item);
-            for f in found.iter().filter(|f| f.value <= hq + window) {
-                let (a, c) = cert.row(item, x, u, xdot, t, f);
-                g.extend([-a[0], -a[1]]);
-                h.push(c);
-                n += 1;
-            }
+        found.resize(self.items.len(), Vec::new());
+        cert.minima(&r, &self.items, t, &mut found);
+        rows.clear();
+        cert.rows_items(&self.items, x, u, xdot, t, &found, &mut rows);
+        for &(a, c) in &rows {
+            g.extend([-a[0], -a[1]]);
+            h.push(c);
         }
+        let n = rows.len();
         self.found = found;
-        self.selected = Some(sel);
+        self.rows = rows;
         n
     }
 }
