@@ -225,3 +225,85 @@ fn eval_runs_what_the_flags_ask_on_the_shipped_models() {
     // The shipped dCBF model is safe on these starts.
     assert!(csv_min_b(&out, "dcbf", 2) >= -1e-3);
 }
+
+#[test]
+fn eval_in_footprint_mode_records_it_and_reads_its_csvs_back() {
+    use dcbf_trainer::episode_csv::{B_FOOTPRINT, HEADER};
+    let out = temp_dir("footprint");
+    let o = out.to_str().unwrap();
+    let cli = Cli::try_parse_from([
+        "trainer",
+        "eval",
+        "--models",
+        "../www/models",
+        "--count",
+        "2",
+        "--controllers",
+        "node,dcbf",
+        "--solver",
+        "dopri5",
+        "--noise",
+        "0",
+        "--barrier",
+        "footprint",
+        "--out",
+        o,
+    ])
+    .unwrap();
+    let dcbf_trainer::Command::Eval(args) = &cli.command else {
+        unreachable!()
+    };
+    let (mut report, mut notes) = (Vec::new(), Vec::new());
+    dcbf_trainer::eval::run_with_notes(args, &mut report, &mut notes).unwrap();
+    let notes = String::from_utf8(notes).unwrap();
+    // The shipped models were trained with the paper's disk.
+    assert_eq!(notes.lines().count(), 1, "{notes}");
+    assert!(
+        notes.contains("the dCBF model in ../www/models/dcbf was trained with the disk barrier; running it with --barrier footprint"),
+        "{notes}"
+    );
+    let m: serde_json::Value =
+        serde_json::from_slice(&fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(
+        (m["barrier"].as_str(), m["feasibility"].as_str()),
+        (Some("footprint"), Some("on"))
+    );
+    for run in ["node", "dcbf"] {
+        for i in 0..2 {
+            let p = out.join("episodes").join(run).join(format!("{i:04}.csv"));
+            let text = fs::read_to_string(&p).unwrap();
+            assert_eq!(
+                text.lines().next().unwrap(),
+                format!("{HEADER},{B_FOOTPRINT}")
+            );
+            let rows = parse_csv(&text, "csv").unwrap();
+            assert!(rows.iter().all(|r| r.b_footprint.is_some()));
+        }
+    }
+    // The footprint keeps the dCBF's corners out, and the table reads the CSVs back.
+    let dcbf_min = (0..2)
+        .map(|i| {
+            let p = out.join(format!("episodes/dcbf/{i:04}.csv"));
+            parse_csv(&fs::read_to_string(p).unwrap(), "csv")
+                .unwrap()
+                .iter()
+                .map(|r| r.b_footprint.unwrap())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(f64::INFINITY, f64::min);
+    assert!(dcbf_min >= -1e-3, "min b_footprint {dcbf_min}");
+    let table = fs::read_to_string(out.join("table.md")).unwrap();
+    assert_eq!(table, table_from_dir(&out).unwrap());
+    assert!(
+        table.contains("the footprint barrier") && table.contains("feasibility rows on"),
+        "{table}"
+    );
+    let row = table
+        .lines()
+        .find(|l| l.starts_with("| dCBF"))
+        .unwrap()
+        .to_string();
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    assert_eq!(cells[3], format!("{:.3}", csv_min_b(&out, "dcbf", 2)));
+    let _ = fs::remove_dir_all(&out);
+}

@@ -116,3 +116,156 @@ fn a_small_dataset_is_safe_complete_resumable_and_checked() {
     );
     let _ = fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_footprint_expert_keeps_the_body_off_and_a_dataset_keeps_its_mode() {
+    let fp = temp_dir("footprint");
+    let f = fp.to_str().unwrap();
+    let args = [
+        "--out",
+        f,
+        "--episodes",
+        "2",
+        "--steps",
+        "25",
+        "--seed",
+        "3",
+        "--barrier",
+        "footprint",
+    ];
+    let report = generate(&args).unwrap();
+    assert!(
+        report.contains("footprint expert (disk r + 2.69 m): contacts 0/2"),
+        "{report}"
+    );
+    let marker: serde_json::Value =
+        serde_json::from_slice(&fs::read(fp.join("generate.json")).unwrap()).unwrap();
+    assert_eq!(marker["barrier"], "footprint");
+    let ds = load(&fp).unwrap();
+    assert_eq!(ds.episodes.len(), 2);
+    for i in 0..2 {
+        let side: serde_json::Value =
+            serde_json::from_slice(&fs::read(fp.join(format!("episodes/{i:04}.json"))).unwrap())
+                .unwrap();
+        assert_eq!(side["footprint"]["contact"], false, "{side}");
+        // The centre stayed outside the enlarged disk: every point of the car outside the
+        // paper's disk, at every 0.01 s sample.
+        let body = side["footprint"]["min_b_body"].as_f64().unwrap();
+        assert!(body >= 0.0, "episode {i}: {side}");
+        // ... which keeps the paper's b (the centre's) well above zero: (r + 2.69)² − r².
+        assert!(
+            side["min_b"].as_f64().unwrap() >= 2.0 * 15.5 * 2.69,
+            "{side}"
+        );
+    }
+    // Resumed in the same mode: nothing to redo.
+    assert!(generate(&args).unwrap().contains("(2 resumed)"));
+
+    // A disk dataset is not resumed as a footprint one (nor the other way round).
+    let disk = temp_dir("disk-mode");
+    let d = disk.to_str().unwrap();
+    let disk_args = [
+        "--out",
+        d,
+        "--episodes",
+        "2",
+        "--steps",
+        "25",
+        "--seed",
+        "3",
+    ];
+    generate(&disk_args).unwrap();
+    let marker = fs::read(disk.join("generate.json")).unwrap();
+    assert!(!String::from_utf8_lossy(&marker).contains("barrier"));
+    let before = fs::read(disk.join("episodes/0000.safetensors")).unwrap();
+    let mut fp_args = disk_args.to_vec();
+    fp_args.extend(["--barrier", "footprint"]);
+    let err = generate(&fp_args).unwrap_err().to_string();
+    assert!(
+        err.contains("holds a disk-mode dataset")
+            && err.contains("--barrier footprint")
+            && err.contains("--force"),
+        "{err}"
+    );
+    assert_eq!(fs::read(disk.join("generate.json")).unwrap(), marker);
+    assert_eq!(
+        fs::read(disk.join("episodes/0000.safetensors")).unwrap(),
+        before
+    );
+    let err = generate(&args[..8]).unwrap_err().to_string();
+    assert!(err.contains("holds a footprint-mode dataset"), "{err}");
+    // With --force it starts over in the asked mode.
+    fp_args.push("--force");
+    assert!(generate(&fp_args).unwrap().contains("(0 resumed)"));
+    assert_ne!(
+        fs::read(disk.join("episodes/0000.safetensors")).unwrap(),
+        before,
+        "the footprint expert drives differently"
+    );
+    let _ = fs::remove_dir_all(&fp);
+    let _ = fs::remove_dir_all(&disk);
+}
+
+#[test]
+fn footprint_starts_from_a_file_are_checked_against_the_footprint_start_set() {
+    let dir = temp_dir("fp-file");
+    fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("s.json");
+    // The centre outside the paper's disk, a front corner inside the footprint's.
+    fs::write(
+        &path,
+        r#"{"scenarios": [{"ego": {"px": -40, "py": 0}}, {"ego": {"px": -15.6, "py": -12, "v": 10}}]}"#,
+    )
+    .unwrap();
+    let out = dir.join("data");
+    let err = format!(
+        "{:#}",
+        generate(&[
+            "--out",
+            out.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--steps",
+            "5",
+            "--scenarios",
+            path.to_str().unwrap(),
+            "--barrier",
+            "footprint",
+        ])
+        .unwrap_err()
+    );
+    assert!(
+        err.contains("scenario 1: unsafe start") && err.contains("corner"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // Inside the footprint's start set (beside the vehicle, at its speed) but with the centre
+    // inside the expert's enlarged disk: the expert could not keep the body out.
+    fs::write(
+        &path,
+        r#"{"scenarios": [{"ego": {"px": 0, "py": 5, "v": 10}, "obstacle": {"x": 0, "y": 0, "v": 10}}]}"#,
+    )
+    .unwrap();
+    let err = format!(
+        "{:#}",
+        generate(&[
+            "--out",
+            out.to_str().unwrap(),
+            "--episodes",
+            "1",
+            "--steps",
+            "5",
+            "--scenarios",
+            path.to_str().unwrap(),
+            "--barrier",
+            "footprint",
+        ])
+        .unwrap_err()
+    );
+    assert!(
+        err.contains("scenario 0: the footprint expert needs the ego's centre outside its disk of radius r + half-diagonal = 18.19 m"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    let _ = fs::remove_dir_all(&dir);
+}

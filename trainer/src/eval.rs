@@ -10,9 +10,11 @@
 use crate::episode_csv::{parse_csv, Row};
 use crate::files::{prepare_output_dir, read, write_atomic};
 use crate::plots::{save, Curve, Histogram, LinePlot, RoadGrid, RoadView, Shape, Stacked};
-use crate::scenarios::sample;
-use crate::simulate::{episode_path, run_one, ControllerKind, EpisodeEntry, ReferenceArg, Source};
-use crate::SolverKind;
+use crate::scenarios::sample_with;
+use crate::simulate::{
+    episode_path, feasibility_name, run_one, ControllerKind, EpisodeEntry, ReferenceArg, Source,
+};
+use crate::{SafetyArgs, SolverKind};
 use anyhow::{bail, Context};
 use clap::Args;
 use dcbf_core::geometry::Rect;
@@ -20,7 +22,8 @@ use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::{EgoShape, EpisodeMetrics, Sample, SetMetrics};
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::prelude::CaseStudy;
-use dcbf_core::scenario::{parse_scenarios, Scenario};
+use dcbf_core::safety::Safety;
+use dcbf_core::scenario::{parse_scenarios_with, Scenario};
 use dcbf_core::simulator::{Controller, SimConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -65,6 +68,11 @@ pub struct EvalArgs {
     /// Its steps per 0.1 s period.
     #[arg(long, default_value_t = 1)]
     pub fixed_substeps: usize,
+    /// The dCBF's barrier mode and feasibility rows (the neural ODE and the NMPC do not use
+    /// them); the scenarios are checked against, or sampled inside, its start set, and in
+    /// footprint mode every CSV gets a b_footprint column.
+    #[command(flatten)]
+    pub safety: SafetyArgs,
     /// The scenario shown in the profile and road plots (0-based index).
     #[arg(long, default_value_t = 0)]
     pub plot_scenario: usize,
@@ -100,6 +108,13 @@ pub struct EvalFile {
     pub count: usize,
     /// LiDAR noise level.
     pub noise: f64,
+    /// The dCBF's barrier mode, `disk` or `footprint` (absent in files written before it was
+    /// recorded: the disk).
+    #[serde(default)]
+    pub barrier: Option<String>,
+    /// Whether the dCBF's QP had the feasibility rows, `on` or `off`.
+    #[serde(default)]
+    pub feasibility: Option<String>,
     /// The runs, in table order.
     pub runs: Vec<RunRecord>,
 }
@@ -141,7 +156,7 @@ fn samples_of(rows: &[Row]) -> Vec<Sample> {
                 u: [v[5], v[6]],
                 obstacle: [v[7], v[8]],
                 b: v[9],
-                b_items: v[9],
+                b_items: r.b_footprint.unwrap_or(v[9]),
                 relaxed: false,
                 slack: 0.0,
                 active: 0,
@@ -267,9 +282,20 @@ pub fn table_from_dir(dir: &Path) -> anyhow::Result<String> {
     let (file, rows) = table_rows(dir)?;
     let find = |n: &str| rows.iter().find(|r| r.name == n);
     let mut t = String::new();
+    let rows_note = match (&file.barrier, &file.feasibility) {
+        (Some(b), Some(f)) => format!(
+            " The dCBF's rows: the {b} barrier{}, feasibility rows {f}; b is the paper's disk in every mode.",
+            if b == "footprint" {
+                " (the ego's corners; each CSV's b_footprint column is their minimum)"
+            } else {
+                ""
+            }
+        ),
+        _ => String::new(),
+    };
     let _ = writeln!(
         t,
-        "Closed loop on {} scenarios ({}), LiDAR noise {:.0} %. Conser. = mean ± std of the per-episode minimum of b over every 0.01 s sample (m², ≥ 0 and ↓); Safety = the minimum over episodes (m², ≥ 0). Adaptive = dopri5 (rtol 1e-4, atol 1e-6); fixed = {}. Times are native, per 0.1 s control step (median; p99 in its column).\n",
+        "Closed loop on {} scenarios ({}), LiDAR noise {:.0} %. Conser. = mean ± std of the per-episode minimum of b over every 0.01 s sample (m², ≥ 0 and ↓); Safety = the minimum over episodes (m², ≥ 0). Adaptive = dopri5 (rtol 1e-4, atol 1e-6); fixed = {}. Times are native, per 0.1 s control step (median; p99 in its column).{rows_note}\n",
         file.count,
         file.scenarios,
         file.noise * 100.0,
@@ -317,10 +343,15 @@ pub fn table_from_dir(dir: &Path) -> anyhow::Result<String> {
     Ok(t)
 }
 
-fn scenarios_of(args: &EvalArgs, case: &CaseStudy) -> anyhow::Result<(Vec<Scenario>, String)> {
+fn scenarios_of(
+    args: &EvalArgs,
+    case: &CaseStudy,
+    safety: &Safety,
+) -> anyhow::Result<(Vec<Scenario>, String)> {
     let scenarios = match &args.scenarios {
         Some(p) => {
-            let s = parse_scenarios(&read(p)?, case).with_context(|| p.display().to_string())?;
+            let s = parse_scenarios_with(&read(p)?, case, safety)
+                .with_context(|| p.display().to_string())?;
             (s, p.display().to_string())
         }
         None => {
@@ -328,7 +359,7 @@ fn scenarios_of(args: &EvalArgs, case: &CaseStudy) -> anyhow::Result<(Vec<Scenar
                 bail!("--count must be at least 1");
             }
             (
-                sample(args.count, args.seed)?,
+                sample_with(args.count, args.seed, safety)?,
                 format!("default sampler, seed {}", args.seed),
             )
         }
@@ -550,8 +581,17 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
     Ok(())
 }
 
-/// Runs `trainer eval`.
+/// Runs `trainer eval`, its notes (a model of the other barrier mode) on stderr.
 pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    run_with_notes(args, out, &mut std::io::stderr())
+}
+
+/// Runs `trainer eval`, writing the table to `out` and one-line notes to `notes`.
+pub fn run_with_notes(
+    args: &EvalArgs,
+    out: &mut dyn Write,
+    notes: &mut dyn Write,
+) -> anyhow::Result<()> {
     if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
         bail!("--noise must be in [0, 1], got {}", args.noise);
     }
@@ -559,7 +599,8 @@ pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         bail!("--controllers must name at least one of nmpc, node, dcbf");
     }
     let case = CaseStudy::default();
-    let (scenarios, source_name) = scenarios_of(args, &case)?;
+    let safety = args.safety.safety();
+    let (scenarios, source_name) = scenarios_of(args, &case, &safety)?;
     if args.plot_scenario >= scenarios.len() {
         bail!(
             "--plot-scenario {} is out of range ({} scenarios)",
@@ -596,15 +637,25 @@ pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         if c != ControllerKind::Nmpc && with_fixed {
             methods.push((format!("{}-fixed", c.name()), fixed));
         }
+        let source = Source::load(&reference)?;
+        if let (ControllerKind::Dcbf, ReferenceArg::Model(dir)) = (c, &reference) {
+            if let Some(note) =
+                source.mode_note(&format!("the dCBF model in {}", dir.display()), &safety)
+            {
+                writeln!(notes, "{note}")?;
+            }
+        }
         for (name, method) in methods {
+            // Every run gets the safety setting so that its CSVs have the same columns; only
+            // the dCBF's controller uses the rows.
             let cfg = SimConfig {
                 case: case.clone(),
                 lidar: lidar.clone(),
                 method,
                 controller: controller.clone(),
-                safety: Default::default(),
+                safety: safety.clone(),
             };
-            plan.push((name, c, cfg, Source::load(&reference)?));
+            plan.push((name, c, cfg, source.clone()));
         }
     }
     prepare_output_dir(&args.out, args.force)?;
@@ -647,6 +698,8 @@ pub fn run(args: &EvalArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         scenarios: source_name,
         count: scenarios.len(),
         noise: args.noise,
+        barrier: Some(safety.barrier.name().to_string()),
+        feasibility: Some(feasibility_name(&safety).to_string()),
         runs,
     };
     write_atomic(

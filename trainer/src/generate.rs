@@ -1,21 +1,33 @@
 //! `trainer generate`: expert data from the NMPC in closed loop.
+//!
+//! In the footprint barrier mode the starts are drawn inside (or, from a scenario file,
+//! checked against) the footprint's start set, and the expert keeps the car's body, not only
+//! its centre, off the vehicle: it plans with every disk enlarged by the ego's half-diagonal
+//! `√((L/2)² + (W/2)²)` ([`NmpcConfig::clearance`]), so a centre outside the enlarged disk puts
+//! every point of the ego outside the paper's disk, which covers the vehicle. Every footprint
+//! episode is checked for contact of the true rectangles at every 0.01 s sample.
 
 use crate::dataset::{
     episode_name, sha256_hex, DatasetConfig, EpisodeData, FileEntry, Manifest, FORMAT, VERSION,
 };
 use crate::files::{read, write_atomic};
-use crate::scenarios::sample;
+use crate::scenarios::{sample, sample_with};
+use crate::BarrierArg;
 use anyhow::{bail, Context};
 use clap::Args;
+use dcbf_core::barrier::Barrier;
+use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::quantile;
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::prelude::CaseStudy;
-use dcbf_core::scenario::{parse_scenarios, Scenario};
+use dcbf_core::safety::Safety;
+use dcbf_core::scenario::{parse_scenarios_with, Scenario};
 use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -41,17 +53,78 @@ pub struct GenerateArgs {
     /// The NMPC's horizon in periods.
     #[arg(long, default_value_t = 20)]
     pub horizon: usize,
+    /// disk (the paper's: the expert keeps the ego's centre out of the disk) or footprint (the
+    /// car's body: starts inside the footprint's start set, the expert's disks enlarged by the
+    /// ego's half-diagonal, every episode checked for contact).
+    #[arg(long, value_enum, default_value = "disk")]
+    pub barrier: BarrierArg,
     /// Start over in a folder that holds other data.
     #[arg(long)]
     pub force: bool,
 }
 
+/// What a footprint-mode episode is checked for.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+struct FootprintCheck {
+    /// Whether the ego's and a vehicle's true rectangles overlapped at any 0.01 s sample.
+    contact: bool,
+    /// The smallest `b` of the expert's enlarged disks over every sample, m²: `≥ 0` puts every
+    /// point of the ego outside the paper's disk.
+    min_b_body: f64,
+}
+
+/// The sidecar `episodes/NNNN.json`: the manifest's entry and, in footprint mode, its check
+/// (a disk-mode sidecar is the entry alone, byte for byte).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Sidecar {
+    #[serde(flatten)]
+    entry: FileEntry,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    footprint: Option<FootprintCheck>,
+}
+
+/// `generate.json`: the settings, and the barrier mode when it is not the disk (a disk-mode
+/// file is the settings alone, byte for byte, as before the mode existed).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Marker {
+    #[serde(flatten)]
+    config: DatasetConfig,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    barrier: Option<String>,
+}
+
+impl Marker {
+    fn mode(&self) -> &str {
+        self.barrier.as_deref().unwrap_or("disk")
+    }
+}
+
+/// The ego's half-diagonal `√((L/2)² + (W/2)²)`, m: the footprint expert's clearance.
+fn half_diagonal(case: &CaseStudy) -> f64 {
+    0.5 * case.ego_length.hypot(case.ego_width)
+}
+
+/// The smallest `b` over `obstacles` of the disks `case` plans with, at `x` and `t`.
+fn planning_b(
+    case: &CaseStudy,
+    obstacles: &[dcbf_core::obstacle::Obstacle],
+    x: &[f64],
+    t: f64,
+) -> f64 {
+    obstacles
+        .iter()
+        .map(|o| case.disk(*o).b(x, &t))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// Runs one expert episode: `steps + 1` periods so that the last row has its next control.
+/// With `footprint` (the case the expert plans with), the episode's footprint check too.
 fn episode(
     cfg: &SimConfig,
     scenario: &Scenario,
     steps: usize,
-) -> anyhow::Result<(EpisodeData, FileEntry, Vec<f64>)> {
+    footprint: Option<&CaseStudy>,
+) -> anyhow::Result<(EpisodeData, FileEntry, Option<FootprintCheck>, Vec<f64>)> {
     let mut sim = Simulation::new(cfg.clone(), scenario, ReferenceSpec::Zero)?;
     let rays = cfg.lidar.rays;
     let mut data = EpisodeData::default();
@@ -78,6 +151,15 @@ fn episode(
     data.u = applied[..2 * steps].to_vec();
     data.u_next = applied[2..].to_vec();
     let m = sim.metrics(&times);
+    let obstacles = scenario.obstacles();
+    let check = footprint.map(|planning| FootprintCheck {
+        contact: m.collided,
+        min_b_body: sim
+            .samples()
+            .iter()
+            .map(|q| planning_b(planning, &obstacles, &q.x, q.t))
+            .fold(f64::INFINITY, f64::min),
+    });
     let entry = FileEntry {
         name: String::new(),
         sha256: String::new(),
@@ -86,7 +168,7 @@ fn episode(
         overtaken: m.overtaken,
         fallbacks: m.fallbacks,
     };
-    Ok((data, entry, times))
+    Ok((data, entry, check, times))
 }
 
 /// The sidecar that marks episode `i` as complete (written after its data file).
@@ -94,39 +176,65 @@ fn sidecar(out: &Path, i: usize) -> PathBuf {
     out.join(format!("episodes/{i:04}.json"))
 }
 
-/// A finished episode from an interrupted run, if its files are whole.
-fn finished(out: &Path, i: usize) -> Option<FileEntry> {
-    let entry: FileEntry = serde_json::from_slice(&std::fs::read(sidecar(out, i)).ok()?).ok()?;
-    let bytes = std::fs::read(out.join(&entry.name)).ok()?;
-    (sha256_hex(&bytes) == entry.sha256).then_some(entry)
+/// A finished episode from an interrupted run, if its files are whole (and, in footprint mode,
+/// its sidecar holds the check).
+fn finished(out: &Path, i: usize, footprint: bool) -> Option<Sidecar> {
+    let side: Sidecar = serde_json::from_slice(&std::fs::read(sidecar(out, i)).ok()?).ok()?;
+    if side.footprint.is_some() != footprint {
+        return None;
+    }
+    let bytes = std::fs::read(out.join(&side.entry.name)).ok()?;
+    (sha256_hex(&bytes) == side.entry.sha256).then_some(side)
 }
 
-/// The set-up `trainer generate` runs the expert in, for episodes of `steps` periods.
-fn expert_config(steps: usize, horizon: usize) -> anyhow::Result<SimConfig> {
+/// The start set of `mode` (with the feasibility rows).
+fn start_set(mode: BarrierMode) -> Safety {
+    Safety {
+        barrier: mode,
+        ..Safety::default()
+    }
+}
+
+/// The set-up `trainer generate` runs the expert in, for episodes of `steps` periods, in
+/// barrier mode `mode` (footprint: the expert's disks enlarged by the ego's half-diagonal).
+fn expert_config(steps: usize, horizon: usize, mode: BarrierMode) -> anyhow::Result<SimConfig> {
+    let case = CaseStudy {
+        periods: steps + 1,
+        ..CaseStudy::default()
+    };
     let nmpc = NmpcConfig {
         horizon,
+        clearance: match mode {
+            BarrierMode::Disk => 0.0,
+            BarrierMode::Footprint => half_diagonal(&case),
+        },
         ..NmpcConfig::default()
     };
     nmpc.validate()?;
     Ok(SimConfig {
-        case: CaseStudy {
-            periods: steps + 1,
-            ..CaseStudy::default()
-        },
+        case,
         lidar: LidarConfig::default(),
         method: Method::Dopri5(Dopri5Options::default()),
         controller: Controller::Nmpc(nmpc),
-        safety: Default::default(),
+        safety: start_set(mode),
     })
+}
+
+/// The case the expert of `cfg` plans with, when it has a clearance (footprint mode).
+fn footprint_case(cfg: &SimConfig) -> Option<CaseStudy> {
+    match &cfg.controller {
+        Controller::Nmpc(n) if n.clearance > 0.0 => Some(n.planning_case(&cfg.case)),
+        _ => None,
+    }
 }
 
 /// `count` expert episodes of `steps` periods from the default sampler's starts of `seed`, in
 /// memory (what `trainer generate` writes, for benchmarks and tests).
 pub fn expert_episodes(count: usize, steps: usize, seed: u64) -> anyhow::Result<Vec<EpisodeData>> {
-    let cfg = expert_config(steps, NmpcConfig::default().horizon)?;
+    let cfg = expert_config(steps, NmpcConfig::default().horizon, BarrierMode::Disk)?;
     sample(count, seed)?
         .iter()
-        .map(|s| episode(&cfg, s, steps).map(|e| e.0))
+        .map(|s| episode(&cfg, s, steps, None).map(|e| e.0))
         .collect()
 }
 
@@ -135,14 +243,15 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.episodes == 0 || args.steps == 0 {
         bail!("--episodes and --steps must be at least 1");
     }
-    let case = CaseStudy {
-        periods: args.steps + 1,
-        ..CaseStudy::default()
-    };
+    let mode = args.barrier.mode();
+    let cfg = expert_config(args.steps, args.horizon, mode)?;
+    let case = cfg.case.clone();
+    let planning = footprint_case(&cfg);
     let (scenarios, seed, scenarios_sha256) = match &args.scenarios {
         Some(path) => {
             let bytes = read(path)?;
-            let all = parse_scenarios(&bytes, &case).with_context(|| path.display().to_string())?;
+            let all = parse_scenarios_with(&bytes, &case, &cfg.safety)
+                .with_context(|| path.display().to_string())?;
             if all.len() < args.episodes {
                 bail!(
                     "{} holds {} scenarios, fewer than --episodes {}",
@@ -157,9 +266,25 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 Some(sha256_hex(&bytes)),
             )
         }
-        None => (sample(args.episodes, args.seed)?, Some(args.seed), None),
+        None => (
+            sample_with(args.episodes, args.seed, &cfg.safety)?,
+            Some(args.seed),
+            None,
+        ),
     };
-    let cfg = expert_config(args.steps, args.horizon)?;
+    if let Some(planning) = &planning {
+        // The expert cannot keep the body out from a start whose centre is already inside its
+        // enlarged disk.
+        for (i, s) in scenarios.iter().enumerate() {
+            let b = planning_b(planning, &s.obstacles(), &s.start.x, 0.0);
+            if b.is_nan() || b <= 0.0 {
+                bail!(
+                    "scenario {i}: the footprint expert needs the ego's centre outside its disk of radius r + half-diagonal = {:.2} m (b = {b:.3} m² at t = 0)",
+                    planning.radius
+                );
+            }
+        }
+    }
     let lidar = cfg.lidar.clone();
     let config = DatasetConfig {
         format: FORMAT.into(),
@@ -173,44 +298,56 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         scenarios_sha256,
         horizon: args.horizon,
     };
-    prepare(&args.out, &config, args.force)?;
+    let marker = Marker {
+        config: config.clone(),
+        barrier: (mode != BarrierMode::Disk).then(|| mode.name().to_string()),
+    };
+    prepare(&args.out, &marker, args.force)?;
     let bar = ProgressBar::new(args.episodes as u64).with_style(
         ProgressStyle::with_template(
             "generate [{bar:30}] {pos}/{len} episodes {elapsed} (eta {eta})",
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    let footprint = planning.is_some();
     let resumed = (0..args.episodes)
-        .filter(|&i| finished(&args.out, i).is_some())
+        .filter(|&i| finished(&args.out, i, footprint).is_some())
         .count();
     bar.inc(resumed as u64);
-    let results: Vec<anyhow::Result<(FileEntry, Vec<f64>)>> = scenarios
+    let results: Vec<anyhow::Result<(Sidecar, Vec<f64>)>> = scenarios
         .par_iter()
         .enumerate()
         .map(|(i, scenario)| {
-            if let Some(entry) = finished(&args.out, i) {
-                return Ok((entry, Vec::new()));
+            if let Some(side) = finished(&args.out, i, footprint) {
+                return Ok((side, Vec::new()));
             }
-            let (data, mut entry, times) =
-                episode(&cfg, scenario, args.steps).with_context(|| format!("episode {i}"))?;
+            let (data, mut entry, check, times) =
+                episode(&cfg, scenario, args.steps, planning.as_ref())
+                    .with_context(|| format!("episode {i}"))?;
             let bytes = data.to_safetensors(cfg.lidar.rays)?;
             entry.name = episode_name(i);
             entry.sha256 = sha256_hex(&bytes);
             write_atomic(&args.out.join(&entry.name), &bytes)?;
+            let side = Sidecar {
+                entry,
+                footprint: check,
+            };
             write_atomic(
                 &sidecar(&args.out, i),
-                serde_json::to_string(&entry)?.as_bytes(),
+                serde_json::to_string(&side)?.as_bytes(),
             )?;
             bar.inc(1);
-            Ok((entry, times))
+            Ok((side, times))
         })
         .collect();
     bar.finish_and_clear();
     let mut files = Vec::with_capacity(args.episodes);
+    let mut checks = Vec::new();
     let mut times = Vec::new();
     for r in results {
-        let (entry, t) = r?;
-        files.push(entry);
+        let (side, t) = r?;
+        files.push(side.entry);
+        checks.extend(side.footprint);
         times.extend(t);
     }
     let manifest = Manifest { config, files };
@@ -220,9 +357,23 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     let f = &manifest.files;
     let min_b = f.iter().map(|e| e.min_b).fold(f64::INFINITY, f64::min);
+    let contacts: Vec<usize> = (0..checks.len()).filter(|&i| checks[i].contact).collect();
+    let footprint_report = match &planning {
+        None => String::new(),
+        Some(p) => format!(
+            ", footprint expert (disk r + {:.2} m): contacts {}/{}, min b of its disk = {:.4e}",
+            p.radius - case.radius,
+            contacts.len(),
+            checks.len(),
+            checks
+                .iter()
+                .map(|c| c.min_b_body)
+                .fold(f64::INFINITY, f64::min)
+        ),
+    };
     writeln!(
         out,
-        "generate: {} episodes x {} periods ({} resumed), min b = {:.4e}, overtakes {}/{}, fallbacks {}, max bound violation {:.1e}, NMPC step median {:.0} µs, max {:.0} µs -> {}",
+        "generate: {} episodes x {} periods ({} resumed), min b = {:.4e}{footprint_report}, overtakes {}/{}, fallbacks {}, max bound violation {:.1e}, NMPC step median {:.0} µs, max {:.0} µs -> {}",
         f.len(),
         args.steps,
         resumed,
@@ -235,17 +386,35 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         quantile(&times, 1.0).unwrap_or(f64::NAN) * 1e6,
         args.out.display()
     )?;
+    if let Some(&i) = contacts.first() {
+        bail!(
+            "the footprint expert touched a vehicle in {} episode(s), first episode {i} (written to {}; see episodes/{i:04}.json)",
+            contacts.len(),
+            args.out.display()
+        );
+    }
     Ok(())
 }
 
 /// Readies the output folder: a new or empty one gets `generate.json`; one from an interrupted
 /// run with the same settings is resumed; anything else needs `--force` (and then starts over).
-fn prepare(out: &Path, config: &DatasetConfig, force: bool) -> anyhow::Result<()> {
+/// A dataset of the other barrier mode is named as such.
+fn prepare(out: &Path, config: &Marker, force: bool) -> anyhow::Result<()> {
     let marker = out.join("generate.json");
-    let same = std::fs::read(&marker)
+    let existing = std::fs::read(&marker)
         .ok()
-        .and_then(|b| serde_json::from_slice::<DatasetConfig>(&b).ok())
-        .is_some_and(|c| &c == config);
+        .and_then(|b| serde_json::from_slice::<Marker>(&b).ok());
+    let same = existing.as_ref() == Some(config);
+    if let Some(e) = existing.as_ref().filter(|e| e.mode() != config.mode()) {
+        if !force {
+            bail!(
+                "{} holds a {}-mode dataset and this run is --barrier {}: pass --force to start over",
+                out.display(),
+                e.mode(),
+                config.mode()
+            );
+        }
+    }
     if !same {
         let non_empty = out.exists()
             && std::fs::read_dir(out)
@@ -268,4 +437,82 @@ fn prepare(out: &Path, config: &DatasetConfig, force: bool) -> anyhow::Result<()
         write_atomic(&marker, serde_json::to_string_pretty(config)?.as_bytes())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> DatasetConfig {
+        DatasetConfig {
+            format: FORMAT.into(),
+            version: VERSION,
+            episodes: 3,
+            steps: 30,
+            rays: 100,
+            lidar_range: 30.0,
+            dt: 0.1,
+            seed: Some(2),
+            scenarios_sha256: None,
+            horizon: 20,
+        }
+    }
+
+    #[test]
+    fn disk_mode_files_are_the_settings_and_entries_alone() {
+        let marker = Marker {
+            config: config(),
+            barrier: None,
+        };
+        let text = serde_json::to_string_pretty(&marker).unwrap();
+        assert_eq!(text, serde_json::to_string_pretty(&config()).unwrap());
+        assert_eq!(serde_json::from_str::<Marker>(&text).unwrap(), marker);
+        let entry = FileEntry {
+            name: episode_name(1),
+            sha256: "ab".into(),
+            min_b: 1.5,
+            max_bound_violation: 0.0,
+            overtaken: true,
+            fallbacks: 0,
+        };
+        let side = Sidecar {
+            entry: entry.clone(),
+            footprint: None,
+        };
+        let text = serde_json::to_string(&side).unwrap();
+        assert_eq!(text, serde_json::to_string(&entry).unwrap());
+        assert_eq!(serde_json::from_str::<Sidecar>(&text).unwrap(), side);
+        // Footprint mode adds its fields and reads them back.
+        let marker = Marker {
+            config: config(),
+            barrier: Some("footprint".into()),
+        };
+        let text = serde_json::to_string_pretty(&marker).unwrap();
+        assert!(text.contains("\"barrier\": \"footprint\""), "{text}");
+        assert_eq!(
+            serde_json::from_str::<Marker>(&text).unwrap().mode(),
+            "footprint"
+        );
+        let side = Sidecar {
+            entry,
+            footprint: Some(FootprintCheck {
+                contact: false,
+                min_b_body: 2.0,
+            }),
+        };
+        let text = serde_json::to_string(&side).unwrap();
+        assert_eq!(serde_json::from_str::<Sidecar>(&text).unwrap(), side);
+    }
+
+    #[test]
+    fn the_footprint_expert_plans_with_the_disk_enlarged_by_the_half_diagonal() {
+        let disk = expert_config(10, 20, BarrierMode::Disk).unwrap();
+        assert_eq!(footprint_case(&disk), None);
+        assert_eq!(disk.safety, Safety::default());
+        let fp = expert_config(10, 20, BarrierMode::Footprint).unwrap();
+        let planning = footprint_case(&fp).unwrap();
+        // 5 × 2 m car: √(2.5² + 1²) = 2.693 m.
+        assert!((planning.radius - (15.5 + 7.25f64.sqrt())).abs() < 1e-12);
+        assert_eq!(fp.safety.barrier, BarrierMode::Footprint);
+    }
 }

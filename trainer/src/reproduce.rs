@@ -4,7 +4,7 @@ use crate::eval::EvalArgs;
 use crate::files::{prepare_output_dir, read, write_atomic};
 use crate::simulate::ControllerKind;
 use crate::train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
-use crate::{GenerateArgs, SolverKind};
+use crate::{BarrierArg, FeasibilityArg, GenerateArgs, SafetyArgs, SolverKind};
 use anyhow::bail;
 use clap::Args;
 use std::fmt::Write as _;
@@ -142,6 +142,8 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         seed: args.seed,
         scenarios: None,
         horizon: 20,
+        // Table I is the paper's: the disk, in the expert and in the dCBF's rows.
+        barrier: BarrierArg::Disk,
         force: args.force,
     };
     timed("generate", &mut |o| crate::generate::run(&gen, o), out)?;
@@ -181,6 +183,10 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         fixed: SolverKind::Rk4,
         solver: None,
         fixed_substeps: 1,
+        safety: SafetyArgs {
+            barrier: BarrierArg::Disk,
+            feasibility: FeasibilityArg::On,
+        },
         plot_scenario: 0,
         out: eval_dir.clone(),
         force: args.force,

@@ -1,9 +1,12 @@
-//! `trainer scenarios`: a scenario file of seeded starts from the default sampler.
+//! `trainer scenarios`: a scenario file of seeded starts from the default sampler, inside the
+//! start set of the chosen barrier mode and feasibility layer.
 
 use crate::files::write_atomic;
+use crate::SafetyArgs;
 use anyhow::bail;
 use clap::Args;
 use dcbf_core::prelude::CaseStudy;
+use dcbf_core::safety::Safety;
 use dcbf_core::sampler::StartSampler;
 use dcbf_core::scenario::{scenarios_to_json, Scenario};
 use std::io::Write;
@@ -18,6 +21,10 @@ pub struct ScenariosArgs {
     /// Seed of the sampler; scenario i gets the episode seed `seed * 100000 + i`.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The start set the starts are drawn inside (the barrier mode's chain and, with the
+    /// feasibility rows, a backup manoeuvre's certificate).
+    #[command(flatten)]
+    pub safety: SafetyArgs,
     /// The file to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -26,10 +33,21 @@ pub struct ScenariosArgs {
     pub force: bool,
 }
 
-/// The `count` seeded scenarios of `seed` (shared with `eval --count --seed`).
+/// The `count` seeded scenarios of `seed` inside the default start set (the disk with the
+/// feasibility rows).
 pub fn sample(count: usize, seed: u64) -> anyhow::Result<Vec<Scenario>> {
+    sample_with(count, seed, &Safety::default())
+}
+
+/// The `count` seeded scenarios of `seed` inside the start set of `safety` (shared with `eval
+/// --count --seed` and `generate`).
+pub fn sample_with(count: usize, seed: u64, safety: &Safety) -> anyhow::Result<Vec<Scenario>> {
     let cs = CaseStudy::default();
-    let starts = StartSampler::default().sample_many(&cs, seed, count);
+    let sampler = StartSampler {
+        safety: safety.clone(),
+        ..StartSampler::default()
+    };
+    let starts = sampler.sample_many(&cs, seed, count);
     if starts.len() < count {
         bail!("the sampler found only {} safe starts", starts.len());
     }
@@ -51,7 +69,7 @@ pub fn run(args: &ScenariosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             args.out.display()
         );
     }
-    let scenarios = sample(args.count, args.seed)?;
+    let scenarios = sample_with(args.count, args.seed, &args.safety.safety())?;
     write_atomic(&args.out, scenarios_to_json(&scenarios).as_bytes())?;
     writeln!(
         out,

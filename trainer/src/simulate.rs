@@ -3,16 +3,18 @@
 
 use crate::episode_csv::to_csv;
 use crate::files::{prepare_output_dir, read, write_atomic};
-use crate::SolverKind;
+use crate::{SafetyArgs, SolverKind};
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use dcbf_core::closed_loop::EpisodeError;
+use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::{EpisodeMetrics, SetMetrics};
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::policy::Policy;
 use dcbf_core::prelude::CaseStudy;
-use dcbf_core::scenario::{parse_scenarios, Scenario};
+use dcbf_core::safety::Safety;
+use dcbf_core::scenario::{parse_scenario_entries, Scenario};
 use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, SimError, Simulation};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -42,7 +44,8 @@ impl ControllerKind {
     }
 }
 
-/// Where `y` comes from: `model:DIR`, `adversarial`, `random` or `zero`.
+/// Where `y` comes from: `model:DIR`, `adversarial`, `random`, `saturate-left`,
+/// `saturate-right` or `zero`.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum ReferenceArg {
     /// A model folder holding `model.json` and `model.safetensors`.
@@ -51,6 +54,10 @@ pub enum ReferenceArg {
     Adversarial,
     /// Seeded noise (each scenario's seed).
     Random,
+    /// Full steering to the left and full throttle.
+    SaturateLeft,
+    /// Full steering to the right and full throttle.
+    SaturateRight,
     /// Hold the controls.
     Zero,
 }
@@ -61,11 +68,13 @@ impl std::str::FromStr for ReferenceArg {
         match s {
             "adversarial" => Ok(Self::Adversarial),
             "random" => Ok(Self::Random),
+            "saturate-left" => Ok(Self::SaturateLeft),
+            "saturate-right" => Ok(Self::SaturateRight),
             "zero" => Ok(Self::Zero),
             _ => match s.strip_prefix("model:") {
                 Some(dir) if !dir.is_empty() => Ok(Self::Model(PathBuf::from(dir))),
                 _ => Err(format!(
-                    "'{s}' is not a reference: use model:DIR, adversarial, random or zero"
+                    "'{s}' is not a reference: use model:DIR, adversarial, random, saturate-left, saturate-right or zero"
                 )),
             },
         }
@@ -78,6 +87,8 @@ impl std::fmt::Display for ReferenceArg {
             Self::Model(dir) => write!(f, "model:{}", dir.display()),
             Self::Adversarial => f.write_str("adversarial"),
             Self::Random => f.write_str("random"),
+            Self::SaturateLeft => f.write_str("saturate-left"),
+            Self::SaturateRight => f.write_str("saturate-right"),
             Self::Zero => f.write_str("zero"),
         }
     }
@@ -92,7 +103,9 @@ pub struct SimulateArgs {
     /// Which controller closes the loop.
     #[arg(long, value_enum)]
     pub controller: ControllerKind,
-    /// What produces the reference y: model:DIR, adversarial, random or zero.
+    /// What produces the reference y: model:DIR, adversarial (full authority toward the
+    /// obstacle), random (seeded), saturate-left / saturate-right (full steering to one side and
+    /// full throttle) or zero.
     #[arg(long, default_value = "adversarial")]
     pub reference: ReferenceArg,
     /// LiDAR noise level q in [0, 1] (0.4 = the paper's 40 %).
@@ -104,6 +117,15 @@ pub struct SimulateArgs {
     /// Fixed steps per 0.1 s period for rk4, euler and abm.
     #[arg(long, default_value_t = 10)]
     pub substeps: usize,
+    /// The dCBF's barrier mode and feasibility rows; the entries are checked against its start
+    /// set (for every controller), and in footprint mode every CSV gets a b_footprint column.
+    /// The neural ODE and the NMPC do not use the rows.
+    #[command(flatten)]
+    pub safety: SafetyArgs,
+    /// Skip the entries that are invalid or outside the start set (their 0-based indices go to
+    /// metrics.json as "skipped") instead of rejecting the file.
+    #[arg(long)]
+    pub skip_invalid: bool,
     /// Output folder (episodes/<controller>/NNNN.csv and metrics.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -130,15 +152,34 @@ struct MetricsFile<'a> {
     reference: String,
     solver: String,
     noise: f64,
+    barrier: &'static str,
+    feasibility: &'static str,
+    /// 0-based indices of the entries `--skip-invalid` skipped.
+    skipped: Vec<usize>,
     summary: SetMetrics,
     episodes: Vec<EpisodeEntry>,
 }
 
+/// `"on"` or `"off"`: whether `safety` has the feasibility rows.
+pub(crate) fn feasibility_name(safety: &Safety) -> &'static str {
+    if safety.feasibility.is_some() {
+        "on"
+    } else {
+        "off"
+    }
+}
+
 /// The reference of one episode (a model is parsed once and re-read from its bytes per episode).
+#[derive(Clone)]
 pub(crate) enum Source {
-    Model { json: Vec<u8>, weights: Vec<u8> },
+    Model {
+        json: Vec<u8>,
+        weights: Vec<u8>,
+        barrier: BarrierMode,
+    },
     Adversarial,
     Random,
+    Saturating(f64),
     Zero,
 }
 
@@ -148,23 +189,43 @@ impl Source {
             ReferenceArg::Model(dir) => {
                 let json = read(&dir.join("model.json"))?;
                 let weights = read(&dir.join("model.safetensors"))?;
-                Policy::from_bytes(&json, &weights)
+                let policy = Policy::from_bytes(&json, &weights)
                     .with_context(|| format!("model {}", dir.display()))?;
-                Self::Model { json, weights }
+                Self::Model {
+                    barrier: policy.config().barrier_mode(),
+                    json,
+                    weights,
+                }
             }
             ReferenceArg::Adversarial => Self::Adversarial,
             ReferenceArg::Random => Self::Random,
+            ReferenceArg::SaturateLeft => Self::Saturating(1.0),
+            ReferenceArg::SaturateRight => Self::Saturating(-1.0),
             ReferenceArg::Zero => Self::Zero,
         })
     }
 
+    /// The note to print when a model trained in one barrier mode is run in another (allowed:
+    /// the rows are the runner's), or `None`.
+    pub(crate) fn mode_note(&self, what: &str, safety: &Safety) -> Option<String> {
+        match self {
+            Self::Model { barrier, .. } if *barrier != safety.barrier => Some(format!(
+                "note: {what} was trained with the {} barrier; running it with --barrier {} (the rows are this run's)",
+                barrier.name(),
+                safety.barrier.name()
+            )),
+            _ => None,
+        }
+    }
+
     fn spec(&self) -> anyhow::Result<ReferenceSpec> {
         Ok(match self {
-            Self::Model { json, weights } => {
+            Self::Model { json, weights, .. } => {
                 ReferenceSpec::Policy(Box::new(Policy::from_bytes(json, weights)?))
             }
             Self::Adversarial => ReferenceSpec::Adversarial,
             Self::Random => ReferenceSpec::Random,
+            Self::Saturating(side) => ReferenceSpec::Saturating(*side),
             Self::Zero => ReferenceSpec::Zero,
         })
     }
@@ -201,7 +262,7 @@ pub(crate) fn run_one(
     }
     let mut metrics = sim.metrics(&times);
     metrics.diverged = diverged;
-    Ok((to_csv(sim.samples()), metrics, times))
+    Ok((to_csv(sim.samples(), cfg.safety.barrier), metrics, times))
 }
 
 /// `episodes/<controller>/NNNN.csv` under `out`.
@@ -211,15 +272,68 @@ pub fn episode_path(out: &Path, controller: &str, index: usize) -> PathBuf {
         .join(format!("{index:04}.csv"))
 }
 
-/// Runs `trainer simulate`.
+/// Runs `trainer simulate`, its notes (a skipped entry, a model of the other barrier mode) on
+/// stderr.
 pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    args.run(out, &mut std::io::stderr())
+}
+
+impl SimulateArgs {
+    /// Runs `trainer simulate`, writing the report to `out` and one-line notes to `notes`.
+    pub fn run(&self, out: &mut dyn Write, notes: &mut dyn Write) -> anyhow::Result<()> {
+        run_with_notes(self, out, notes)
+    }
+}
+
+fn run_with_notes(
+    args: &SimulateArgs,
+    out: &mut dyn Write,
+    notes: &mut dyn Write,
+) -> anyhow::Result<()> {
     if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
         bail!("--noise must be in [0, 1], got {}", args.noise);
     }
     let case = CaseStudy::default();
-    let scenarios = parse_scenarios(&read(&args.scenarios)?, &case)
-        .with_context(|| format!("{}", args.scenarios.display()))?;
+    let safety = args.safety.safety();
+    let file = || args.scenarios.display().to_string();
+    let entries =
+        parse_scenario_entries(&read(&args.scenarios)?, &case, &safety).with_context(file)?;
+    let total = entries.len();
+    // (index in the file, scenario): an episode's CSV is named by its entry's index.
+    let mut scenarios: Vec<(usize, Scenario)> = Vec::with_capacity(total);
+    let mut skipped = Vec::new();
+    let mut first_reason = None;
+    for (i, entry) in entries.into_iter().enumerate() {
+        match entry {
+            Ok(s) => scenarios.push((i, s)),
+            Err(e) if args.skip_invalid => {
+                skipped.push(i);
+                first_reason.get_or_insert(e);
+            }
+            Err(e) => return Err(anyhow::Error::new(e).context(file())),
+        }
+    }
+    if let Some(first) = &first_reason {
+        if scenarios.is_empty() {
+            bail!(
+                "{}: every one of its {total} entries is invalid or outside the start set (first: {first})",
+                file()
+            );
+        }
+        writeln!(
+            notes,
+            "simulate: skipped {} of {total} entries of {} (invalid or outside the {} start set; their indices are in metrics.json), first: {first}",
+            skipped.len(),
+            file(),
+            safety.barrier.name(),
+        )?;
+    }
     let source = Source::load(&args.reference)?;
+    if let (ControllerKind::Dcbf, ReferenceArg::Model(dir)) = (args.controller, &args.reference) {
+        if let Some(note) = source.mode_note(&format!("the model in {}", dir.display()), &safety) {
+            writeln!(notes, "{note}")?;
+        }
+    }
     let cfg = SimConfig {
         case,
         lidar: LidarConfig {
@@ -232,7 +346,7 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             ControllerKind::Dcbf => Controller::Dcbf,
             ControllerKind::Nmpc => Controller::Nmpc(NmpcConfig::default()),
         },
-        safety: Default::default(),
+        safety: safety.clone(),
     };
     prepare_output_dir(&args.out, args.force)?;
     let name = args.controller.name();
@@ -243,11 +357,10 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     bar.set_prefix(format!("simulate {name}"));
     let results: Vec<anyhow::Result<(EpisodeMetrics, Vec<f64>)>> = scenarios
         .par_iter()
-        .enumerate()
         .map(|(i, scenario)| {
             let (csv, metrics, times) =
                 run_one(&cfg, scenario, &source).with_context(|| format!("scenario {i}"))?;
-            write_atomic(&episode_path(&args.out, name, i), csv.as_bytes())?;
+            write_atomic(&episode_path(&args.out, name, *i), csv.as_bytes())?;
             bar.inc(1);
             Ok((metrics, times))
         })
@@ -255,12 +368,12 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let mut episodes = Vec::with_capacity(results.len());
     let mut all_times = Vec::new();
-    for (i, r) in results.into_iter().enumerate() {
+    for ((i, scenario), r) in scenarios.iter().zip(results) {
         let (metrics, times) = r?;
         all_times.extend(times);
         episodes.push(EpisodeEntry {
-            index: i,
-            seed: scenarios[i].seed,
+            index: *i,
+            seed: scenario.seed,
             metrics,
         });
     }
@@ -271,6 +384,9 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         reference: args.reference.to_string(),
         solver: format!("{:?}", cfg.method),
         noise: args.noise,
+        barrier: safety.barrier.name(),
+        feasibility: feasibility_name(&safety),
+        skipped: skipped.clone(),
         summary: summary.clone(),
         episodes,
     };
@@ -278,10 +394,24 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         &args.out.join("metrics.json"),
         serde_json::to_string_pretty(&file)?.as_bytes(),
     )?;
+    let footprint = match safety.barrier {
+        BarrierMode::Disk => String::new(),
+        BarrierMode::Footprint => format!(
+            ", min b_footprint = {:.4e}",
+            per.iter()
+                .map(|m| m.min_b_items)
+                .fold(f64::INFINITY, f64::min)
+        ),
+    };
     writeln!(
         out,
-        "{name}: {} episodes, min b = {:.4e} (mean {:.3} ± {:.3}), collisions {}, relaxed {}, bound violations {}, overtakes {}, diverged {}, step median {:.1} µs, p99 {:.1} µs -> {}",
+        "{name}: {} episodes{}, min b = {:.4e} (mean {:.3} ± {:.3}){footprint}, collisions {}, relaxed {}, bound violations {}, overtakes {}, diverged {}, step median {:.1} µs, p99 {:.1} µs -> {}",
         summary.episodes,
+        if skipped.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} skipped)", skipped.len())
+        },
         summary.safety,
         summary.conser_mean,
         summary.conser_std,

@@ -91,6 +91,14 @@ pub struct NmpcConfig {
     /// `b` over every 0.01 s sample 1.449 m². `1.5` m² is twice the analytic bound (30 times
     /// the measured dip), i.e. 5 cm of distance on the 15.5 m disk.
     pub margin: f64,
+    /// Clearance added to every obstacle disk's radius, m (0: the paper's disk).
+    ///
+    /// The disk keeps the ego's centre out. With the clearance at least the ego's
+    /// half-diagonal `√((L/2)² + (W/2)²)` (2.69 m for the case study), a centre outside the
+    /// disk of radius `r + clearance` puts every point of the ego's rectangle outside the
+    /// paper's disk of radius `r`, which covers the obstacle's rectangle: no contact. `trainer
+    /// generate --barrier footprint` runs the expert so.
+    pub clearance: f64,
     /// Exact-penalty weight `ρ` on the safety slacks, 1/m² (1e5). Larger than every safety
     /// multiplier met on the case study, so the slacks are zero whenever the hard problem is
     /// feasible.
@@ -117,6 +125,7 @@ impl Default for NmpcConfig {
             weights: NmpcWeights::default(),
             y_lane: 0.0,
             margin: 1.5,
+            clearance: 0.0,
             slack_penalty: 1e5,
             max_iterations: 10,
             step_tolerance: 1e-4,
@@ -152,6 +161,13 @@ impl NmpcConfig {
         if !(self.margin.is_finite() && self.margin >= 0.0) {
             return Err(invalid("margin", self.margin, "must be finite and >= 0"));
         }
+        if !(self.clearance.is_finite() && self.clearance >= 0.0) {
+            return Err(invalid(
+                "clearance",
+                self.clearance,
+                "must be finite and >= 0",
+            ));
+        }
         for (field, value) in [
             ("slack_penalty", self.slack_penalty),
             ("step_tolerance", self.step_tolerance),
@@ -174,12 +190,60 @@ impl NmpcConfig {
         Ok(())
     }
 
+    /// The case study the expert plans with: `case` with every disk's radius enlarged by
+    /// [`Self::clearance`].
+    pub fn planning_case(&self, case: &crate::config::CaseStudy) -> crate::config::CaseStudy {
+        crate::config::CaseStudy {
+            radius: case.radius + self.clearance,
+            ..case.clone()
+        }
+    }
+
     /// SQP iterations per call: 1 in RTI mode, else `max_iterations`.
     pub fn iterations_per_call(&self) -> usize {
         if self.rti {
             1
         } else {
             self.max_iterations
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::CaseStudy;
+
+    #[test]
+    fn the_clearance_enlarges_the_planning_disk_and_is_checked() {
+        let cs = CaseStudy::default();
+        assert_eq!(NmpcConfig::default().planning_case(&cs), cs);
+        let c = NmpcConfig {
+            clearance: 2.5,
+            ..NmpcConfig::default()
+        };
+        assert!(c.validate().is_ok());
+        let p = c.planning_case(&cs);
+        assert_eq!(p.radius, cs.radius + 2.5);
+        assert_eq!(
+            CaseStudy {
+                radius: cs.radius,
+                ..p
+            },
+            cs
+        );
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            let c = NmpcConfig {
+                clearance: bad,
+                ..NmpcConfig::default()
+            };
+            assert!(matches!(
+                c.validate(),
+                Err(NmpcError::InvalidConfig {
+                    field: "clearance",
+                    ..
+                })
+            ));
         }
     }
 }

@@ -228,6 +228,7 @@ pub fn plan_objective(
     t: f64,
 ) -> Result<f64, NmpcError> {
     config.validate()?;
+    let case = &config.planning_case(case);
     case.validate()?;
     check_inputs(&x0, &u_prev, obstacles, t)?;
     if controls.len() != config.horizon {
@@ -280,9 +281,11 @@ pub struct Nmpc {
 
 impl Nmpc {
     /// Validates `config` and `case`; the QP is built on the first [`Nmpc::solve`] (its size
-    /// depends on the number of obstacles, and it is rebuilt when that number changes).
+    /// depends on the number of obstacles, and it is rebuilt when that number changes). The
+    /// expert plans with [`NmpcConfig::planning_case`] (the disks enlarged by the clearance).
     pub fn new(config: NmpcConfig, case: CaseStudy) -> Result<Self, NmpcError> {
         config.validate()?;
+        let case = config.planning_case(&case);
         case.validate()?;
         let n = config.horizon;
         Ok(Self {
