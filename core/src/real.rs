@@ -57,6 +57,10 @@ pub trait Real:
     fn square(&self) -> Self {
         self.clone() * self.clone()
     }
+    /// `(sin x, cos x)`.
+    fn sin_cos(&self) -> (Self, Self) {
+        (self.sin(), self.cos())
+    }
 }
 
 impl Real for f64 {
@@ -99,6 +103,10 @@ impl Real for f64 {
     #[inline]
     fn powi(&self, n: i32) -> Self {
         libm::pow(*self, n as f64)
+    }
+    #[inline]
+    fn sin_cos(&self) -> (Self, Self) {
+        libm::sincos(*self)
     }
 }
 

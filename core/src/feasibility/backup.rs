@@ -23,6 +23,7 @@
 
 use super::cheb;
 use crate::filter::ControlBounds;
+use crate::hocbf::EgoTrig;
 use crate::obstacle::Obstacle;
 use crate::real::Real;
 
@@ -226,16 +227,6 @@ impl BackupSpec {
     }
 }
 
-/// `sin x / x`, stable at 0.
-fn sinc<S: Real>(x: &S) -> S {
-    if x.value().abs() < 1e-4 {
-        let x2 = x.square();
-        S::cst(1.0) - x2.clone() / 6.0 + x2.square() / 120.0
-    } else {
-        x.sin() / x.clone()
-    }
-}
-
 fn sign(x: f64) -> f64 {
     if x > 0.0 {
         1.0
@@ -288,10 +279,12 @@ pub struct Rollout<S> {
     t_speed: S,
     at_band: SpeedPoint<S>,
     pieces: Vec<Piece<S>>,
-    /// Pose and arc length at the steering end.
+    /// Pose and arc length at the steering end, `sin`/`cos` of its heading, `tan δ_s`.
     pose_end: [S; 3],
     s_end: S,
     kappa: S,
+    end_trig: (S, S),
+    tan_s: S,
 }
 
 /// `(x, u, u̇)` at a point of a rollout.
@@ -303,6 +296,8 @@ pub struct RolloutPoint<S> {
     pub u: [S; 2],
     /// `u̇` of the backup law.
     pub nu: [S; 2],
+    /// `cos θ`, `sin θ`, `tan δ` (for the items' chains).
+    pub trig: EgoTrig<S>,
 }
 
 /// The steering error below which the angle is taken as its target, rad.
@@ -358,7 +353,8 @@ impl<S: Real> Rollout<S> {
             S::cst(0.0)
         };
         let zero = || S::cst(0.0);
-        let kappa = delta_s.tan() / l;
+        let tan_s = delta_s.tan();
+        let kappa = tan_s.clone() / l;
         let mut r = Self {
             law,
             l,
@@ -383,6 +379,8 @@ impl<S: Real> Rollout<S> {
             pose_end: [x0[0].clone(), x0[1].clone(), x0[2].clone()],
             s_end: zero(),
             kappa,
+            end_trig: x0[2].sin_cos(),
+            tan_s,
         };
         r.at_band = r.speed_saturated(&t_speed);
         if t_steer.value() > 0.0 {
@@ -413,6 +411,7 @@ impl<S: Real> Rollout<S> {
                     r.pieces.push(piece);
                 }
             }
+            r.end_trig = pose[2].sin_cos();
             r.pose_end = pose;
             r.s_end = r.speed_at(&t_steer).s;
         }
@@ -527,8 +526,8 @@ impl<S: Real> Rollout<S> {
         }
     }
 
-    /// `(px, py, θ)` at `τ`.
-    fn pose_at(&self, tau: &S, speed: &SpeedPoint<S>) -> [S; 3] {
+    /// `(px, py, θ)` at `τ`, and `(sin θ, cos θ)`.
+    fn pose_at(&self, tau: &S, speed: &SpeedPoint<S>) -> ([S; 3], (S, S)) {
         let tv = tau.value();
         if tv < self.t_steer.value() {
             let piece = self
@@ -538,33 +537,67 @@ impl<S: Real> Rollout<S> {
                 .unwrap_or_else(|| &self.pieces[self.pieces.len() - 1]);
             let x = (tau.clone() * 2.0 - piece.t0.clone() - piece.t1.clone())
                 / (piece.t1.clone() - piece.t0.clone());
-            return [
-                cheb::eval(&piece.px, &x),
-                cheb::eval(&piece.py, &x),
-                cheb::eval(&piece.theta, &x),
-            ];
+            let th = cheb::eval(&piece.theta, &x);
+            let trig = th.sin_cos();
+            return (
+                [cheb::eval(&piece.px, &x), cheb::eval(&piece.py, &x), th],
+                trig,
+            );
         }
+        // On the circle: one rotation by half the turn gives the chord's direction, a second
+        // the heading.
         let ds = speed.s.clone() - self.s_end.clone();
-        let phi = self.kappa.clone() * ds.clone();
+        let half = self.kappa.clone() * ds.clone() * 0.5;
+        let (s2, c2) = half.sin_cos();
+        let (se, ce) = self.end_trig.clone();
+        let (sm, cm) = (
+            se.clone() * c2.clone() + ce.clone() * s2.clone(),
+            ce * c2.clone() - se * s2.clone(),
+        );
+        let sinc = if half.value().abs() < 1e-4 {
+            let h2 = half.square();
+            S::cst(1.0) - h2.clone() / 6.0 + h2.square() / 120.0
+        } else {
+            s2.clone() / half.clone()
+        };
+        let chord = ds * sinc;
         let [px, py, th] = &self.pose_end;
-        let mid = th.clone() + phi.clone() * 0.5;
-        let chord = ds * sinc(&(phi.clone() * 0.5));
-        [
-            px.clone() + chord.clone() * mid.cos(),
-            py.clone() + chord * mid.sin(),
-            th.clone() + phi,
-        ]
+        let trig = (
+            sm.clone() * c2.clone() + cm.clone() * s2.clone(),
+            cm.clone() * c2 - sm.clone() * s2,
+        );
+        (
+            [
+                px.clone() + chord.clone() * cm,
+                py.clone() + chord * sm,
+                th.clone() + half * 2.0,
+            ],
+            trig,
+        )
     }
 
     /// The state and the law's rate at `τ ≥ 0`.
     pub fn at(&self, tau: &S) -> RolloutPoint<S> {
         let speed = self.speed_at(tau);
         let (delta, ddot) = self.steer_at(tau);
-        let [px, py, th] = self.pose_at(tau, &speed);
+        let ([px, py, th], (sin, cos)) = self.pose_at(tau, &speed);
+        // After the steering end the angle is within 10⁻⁶ of its target: its tangent to first
+        // order is exact to rounding.
+        let tan_delta = if tau.value() >= self.t_steer.value() {
+            let e = delta.clone() - self.delta_s.clone();
+            self.tan_s.clone() + e * (self.tan_s.square() + 1.0)
+        } else {
+            delta.tan()
+        };
         RolloutPoint {
             x: [px, py, th, speed.v],
             u: [delta, speed.a],
             nu: [ddot, speed.adot],
+            trig: EgoTrig {
+                cos,
+                sin,
+                tan_delta,
+            },
         }
     }
 
@@ -599,15 +632,21 @@ impl<S: Real> Rollout<S> {
         let p = self.at(tau_h);
         let [px, py, th, _] = p.x;
         let v = self.v_target.clone();
+        let (cos, sin) = (p.trig.cos, p.trig.sin);
         RolloutPoint {
             x: [
-                px + v.clone() * th.cos() * sigma.clone(),
-                py + v.clone() * th.sin() * sigma.clone(),
+                px + v.clone() * cos.clone() * sigma.clone(),
+                py + v.clone() * sin.clone() * sigma.clone(),
                 th,
                 v,
             ],
             u: [self.delta_s.clone(), S::cst(0.0)],
             nu: [S::cst(0.0), S::cst(0.0)],
+            trig: EgoTrig {
+                cos,
+                sin,
+                tan_delta: self.tan_s.clone(),
+            },
         }
     }
 }

@@ -4,7 +4,7 @@
 //! `ϑ_F`) and a backup law `B` with rollout `z(τ)`, `u̇_B(τ)` from the state `z` at time `t`:
 //!
 //! `g_q(τ; z, t) = ρ_q(τ) − m_q(τ)`, `ρ_q(τ) = a_q(z(τ), t + τ) · u̇_B(τ) + c_q(z(τ), t + τ)`,
-//! `m_q(τ) = S_q (ε + μ T (1 − e^{−τ/T}))`, and `h_q(z, t) = inf_{τ ≥ 0} g_q(τ; z, t)`.
+//! `m_q(τ) = S_q (ε + μ T τ / (τ + T))`, and `h_q(z, t) = inf_{τ ≥ 0} g_q(τ; z, t)`.
 //!
 //! `h_q ≥ 0` says that the backup law, run from here for ever, satisfies item `q`'s dCBF row
 //! with a margin at every instant. Along the backup law the future is the same motion, only
@@ -26,7 +26,7 @@
 
 use super::backup::{BackupLaw, Rollout, RolloutPoint};
 use super::dual::Dn;
-use crate::hocbf::{item_chain, Item};
+use crate::hocbf::{item_chain_with, Item};
 use crate::real::Real;
 
 /// The certificate's numbers.
@@ -59,7 +59,7 @@ impl Default for CertificateTuning {
             tolerance: 1e-2,
             margin_rate: 1e-2,
             margin_time: 5.0,
-            residual: 1e-6,
+            residual: 1e-4,
         }
     }
 }
@@ -159,11 +159,12 @@ impl<'a> Certificate<'a> {
         tau: &S,
         limit: bool,
     ) -> S {
-        let ch = item_chain(
+        let ch = item_chain_with(
             self.wheelbase,
             item,
             &p.x,
             &p.u,
+            &p.trig,
             t_abs,
             &S::cst(self.gains.p1),
             &S::cst(self.gains.p2),
@@ -173,12 +174,14 @@ impl<'a> Certificate<'a> {
         rho - self.margin(item, tau, limit)
     }
 
+    /// `m_q(τ) = S_q (ε + μ T τ / (τ + T))`: `S_q ε` now, rising at `S_q μ`, bounded by
+    /// `S_q (ε + μ T)` (its value in the limit).
     fn margin<S: Real>(&self, item: &Item, tau: &S, limit: bool) -> S {
         let t = &self.tuning;
         let grow = if limit {
             S::cst(1.0)
         } else {
-            -(tau.clone() / -t.margin_time).exp() + 1.0
+            tau.clone() / (tau.clone() + t.margin_time)
         };
         (grow * (t.margin_rate * t.margin_time) + t.margin) * item_scale(item)
     }
@@ -342,7 +345,7 @@ impl<'a> Certificate<'a> {
                 }
             }
             loop {
-                tau += (0.1 + 0.1 * tau).min(1.0);
+                tau += (0.1 + 0.12 * tau).min(1.5);
                 if tau >= seg.hi {
                     break;
                 }

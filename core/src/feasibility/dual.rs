@@ -209,6 +209,11 @@ impl<const N: usize> Real for Dn<N> {
     fn square(&self) -> Self {
         *self * *self
     }
+    #[inline]
+    fn sin_cos(&self) -> (Self, Self) {
+        let (s, c) = libm::sincos(self.re);
+        (self.chain(s, c), self.chain(c, -s))
+    }
 }
 
 #[cfg(test)]

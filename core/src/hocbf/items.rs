@@ -166,11 +166,44 @@ pub fn item_chain<S: Real>(
     p2: &S,
     theta: &S,
 ) -> ItemChain<S> {
+    let (s, c) = x[2].sin_cos();
+    let trig = EgoTrig {
+        cos: c,
+        sin: s,
+        tan_delta: u[0].tan(),
+    };
+    item_chain_with(l, item, x, u, &trig, t, p1, p2, theta)
+}
+
+/// `cos θ`, `sin θ` and `tan δ` of an ego state, computed once for every item.
+#[derive(Clone, Debug)]
+pub struct EgoTrig<S> {
+    /// `cos θ`.
+    pub cos: S,
+    /// `sin θ`.
+    pub sin: S,
+    /// `tan δ`.
+    pub tan_delta: S,
+}
+
+/// [`item_chain`] with the ego's trigonometric values given.
+#[allow(clippy::too_many_arguments)]
+pub fn item_chain_with<S: Real>(
+    l: f64,
+    item: &Item,
+    x: &[S],
+    u: &[S],
+    trig: &EgoTrig<S>,
+    t: &S,
+    p1: &S,
+    p2: &S,
+    theta: &S,
+) -> ItemChain<S> {
     let o = &item.obstacle;
     let (xo, yo) = o.centre(t);
-    let (co, s) = (x[2].cos(), x[2].sin());
+    let (co, s) = (trig.cos.clone(), trig.sin.clone());
     let v = x[3].clone();
-    let (tan_d, acc) = (u[0].tan(), u[1].clone());
+    let (tan_d, acc) = (trig.tan_delta.clone(), u[1].clone());
     let sec2 = tan_d.square() + 1.0;
     let omega = v.clone() * tan_d.clone() / l;
     let [lx, ly] = item.offset;

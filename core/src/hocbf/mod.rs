@@ -25,7 +25,8 @@ pub(crate) use error::check_vec;
 pub use error::HocbfError;
 pub use generic::{relative_degree, GenericHocbf};
 pub use items::{
-    footprint_radius, item_chain, BarrierMode, BicycleItems, Item, ItemBarrier, ItemChain,
+    footprint_radius, item_chain, item_chain_with, BarrierMode, BicycleItems, EgoTrig, Item,
+    ItemBarrier, ItemChain,
 };
 pub use params::HocbfParams;
 pub use row::{DcbfRow, DcbfRowGrad, RowSource};

@@ -82,7 +82,7 @@ fn seeded_episode_is_bit_identical_across_targets() {
     }
     let (a, b) = (hash(&sim), hash(&with_policy));
     eprintln!("golden hashes: {a:#018x} {b:#018x}");
-    assert_eq!(a, 0x51b5_15f3_4f76_8320, "random-reference episode");
+    assert_eq!(a, 0xa4bd_dd3f_1fc8_26c1, "random-reference episode");
     assert_eq!(b, 0x36ff_a988_f41f_f7a9, "policy episode");
 }
 
