@@ -29,7 +29,10 @@ use dcbf_core::safety::Safety;
 use std::io::Write;
 
 /// `--barrier`: which part of the ego the dCBF rows keep out of the obstacles' disks.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum BarrierArg {
     /// The paper's: the ego's centre outside the disk.
     #[default]
@@ -49,7 +52,10 @@ impl BarrierArg {
 }
 
 /// `--feasibility`: whether the QP gets the backup manoeuvres' certificate rows.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum FeasibilityArg {
     /// The certificate rows keep the QP feasible from every start in the guarantee's set.
     #[default]
@@ -94,9 +100,10 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Run the dCBF safety filter (or no filter) in closed loop on seeded starts with a built-in
-    /// reference, and report the minimum of `b` over every 0.01 s sample, QP relaxations and
-    /// control-bound violations.
+    /// Run the dCBF safety filter (or no filter) in closed loop on seeded starts inside the
+    /// guarantee's start set with a built-in reference, and report the minimum of `b` over every
+    /// 0.01 s sample, QP relaxations, control-bound violations and contacts; exits non-zero on
+    /// a breach of the guarantee (unless `--allow-violations` or `--no-filter`).
     Audit(AuditArgs),
     /// Run closed-loop episodes of a controller on the scenarios of a file; writes one CSV per
     /// episode (episodes/<controller>/NNNN.csv) and metrics.json.
@@ -106,8 +113,11 @@ pub enum Command {
     /// Generate expert data: the NMPC in closed loop from seeded starts, one safetensors file
     /// per episode and a manifest (resumable).
     Generate(GenerateArgs),
-    /// The safety guarantee at scale: 10,000 seeded dCBF episodes over references, LiDAR noise up
-    /// to 60 %, one or two obstacles and both integrators, every 0.01 s sample audited.
+    /// The stress suite of the safety guarantee: 10,080 seeded dCBF episodes over start families
+    /// (behind, beside, ahead of the vehicle, on the start set's boundary), references
+    /// (adversarial, steering-saturating, random, random-weight networks at 0–60 % LiDAR noise),
+    /// one or two vehicles and both integrators, every 0.01 s sample audited; exits non-zero on a
+    /// breach of the guarantee (unless `--allow-violations`).
     Soak(SoakArgs),
     /// Train the neural ODE or the dCBF model by imitation of the expert dataset (candle;
     /// gradients through the ODE solver's stages and the QP); keeps the best epoch by

@@ -77,6 +77,9 @@ fn train_args(
         lr: 1e-3,
         noise: 0.6,
         theta_p: ThetaArg::Head,
+        // The paper's disk (Table I stays the paper's), trained with the feasibility rows.
+        barrier: crate::BarrierArg::Disk,
+        feasibility: crate::FeasibilityArg::On,
         val_episodes: 1,
         init: None,
         threads: 2,

@@ -104,6 +104,16 @@ pub struct TrainArgs {
     /// How ϑp is trained (dCBF only).
     #[arg(long, value_enum, default_value = "head")]
     pub theta_p: ThetaArg,
+    /// Barrier mode of the dCBF rows trained through: disk (the paper's) or footprint (the
+    /// car's rectangle); recorded in model.json (dCBF only).
+    #[arg(long, value_enum, default_value = "disk")]
+    #[serde(default)]
+    pub barrier: crate::BarrierArg,
+    /// The backup manoeuvres' feasibility rows in the trained QP (on), or the paper's QP (off)
+    /// (dCBF only).
+    #[arg(long, value_enum, default_value = "on")]
+    #[serde(default)]
+    pub feasibility: crate::FeasibilityArg,
     /// Episodes held out for validation (the last ones; the paper: 1 of 201).
     #[arg(long, default_value_t = 1)]
     pub val_episodes: usize,
@@ -767,7 +777,12 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         ThetaArg::Param => ThetaMode::Param,
         ThetaArg::Fixed => ThetaMode::Fixed,
     };
-    let model = TrainModel::new(
+    let safety = crate::SafetyArgs {
+        barrier: args.barrier,
+        feasibility: args.feasibility,
+    }
+    .safety();
+    let model = TrainModel::new_for(
         &case,
         config.clone(),
         theta_mode,
@@ -776,6 +791,7 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         scale,
         DType::F64,
         args.seed,
+        safety,
     )?;
     if let Some((_, tensors)) = &init {
         load_into(&model.net_vars, tensors, "--init")?;

@@ -151,13 +151,15 @@ const REFINE_BELOW: f64 = 0.25;
 
 impl<'a> Certificate<'a> {
     /// `g_q` at a rollout point at `τ` (time `t_abs = t + τ`).
-    fn g_at<S: Real>(
+    #[allow(clippy::too_many_arguments)]
+    fn g_at_with<S: Real>(
         &self,
         item: &Item,
         p: &RolloutPoint<S>,
         t_abs: &S,
         tau: &S,
         limit: bool,
+        gains: &[S; 2],
     ) -> S {
         let ch = item_chain_with(
             self.wheelbase,
@@ -166,12 +168,27 @@ impl<'a> Certificate<'a> {
             &p.u,
             &p.trig,
             t_abs,
-            &S::cst(self.gains.p1),
-            &S::cst(self.gains.p2),
+            &gains[0],
+            &gains[1],
             &S::cst(self.tuning.theta_floor),
         );
         let rho = ch.a[0].clone() * p.nu[0].clone() + ch.a[1].clone() * p.nu[1].clone() + ch.c;
         rho - self.margin(item, tau, limit)
+    }
+
+    fn gains<S: Real>(&self) -> [S; 2] {
+        [S::cst(self.gains.p1), S::cst(self.gains.p2)]
+    }
+
+    fn g_at<S: Real>(
+        &self,
+        item: &Item,
+        p: &RolloutPoint<S>,
+        t_abs: &S,
+        tau: &S,
+        limit: bool,
+    ) -> S {
+        self.g_at_with(item, p, t_abs, tau, limit, &self.gains())
     }
 
     /// `m_q(τ) = S_q (ε + μ T τ / (τ + T))`: `S_q ε` now, rising at `S_q μ`, bounded by
@@ -199,18 +216,30 @@ impl<'a> Certificate<'a> {
     /// The minimum over `σ ≥ 0` of the limit motion from `τ_H`, and whether it lies inside
     /// (`σ* > 0`).
     fn tail_min<S: Real>(&self, r: &Rollout<S>, item: &Item, t: &S, tau_h: &S) -> (S, bool) {
+        self.tail_min_with(r, item, t, tau_h, &self.gains())
+    }
+
+    fn tail_min_with<S: Real>(
+        &self,
+        r: &Rollout<S>,
+        item: &Item,
+        t: &S,
+        tau_h: &S,
+        gains: &[S; 2],
+    ) -> (S, bool) {
         if !self.law.limit_supported() {
             return (S::cst(MINUS_INF), true);
         }
         let q: [S; 3] = std::array::from_fn(|k| {
             let sigma = S::cst(k as f64);
             let p = r.limit_at(tau_h, &sigma);
-            self.g_at(
+            self.g_at_with(
                 item,
                 &p,
                 &(t.clone() + tau_h.clone() + k as f64),
                 tau_h,
                 true,
+                gains,
             )
         });
         let [q0, q1, q2] = q;
@@ -271,7 +300,7 @@ impl<'a> Certificate<'a> {
         let (mut d, mut e) = (0.0_f64, 0.0_f64);
         for _ in 0..60 {
             let m = 0.5 * (a + c);
-            let tol = 1e-9 * x.abs() + 1e-9;
+            let tol = 1e-11 * x.abs() + 1e-11;
             if (x - m).abs() <= 2.0 * tol - 0.5 * (c - a) {
                 break;
             }
@@ -329,6 +358,20 @@ impl<'a> Certificate<'a> {
     /// `items[q]`): on a grid, at the kinks, and the tail's; those below a quarter of the item's
     /// scale refined to the exact minimiser.
     pub fn minima(&self, r: &Rollout<f64>, items: &[Item], t: f64, outs: &mut [Vec<Found>]) {
+        self.minima_refined(r, items, t, outs, REFINE_BELOW);
+    }
+
+    /// [`Self::minima`] refining every interior minimum whose value is below `refine_below`
+    /// times the item's scale (`f64::INFINITY`: all of them, so that each is the exact minimiser
+    /// and its row a differentiable function of the state — what training needs).
+    pub fn minima_refined(
+        &self,
+        r: &Rollout<f64>,
+        items: &[Item],
+        t: f64,
+        outs: &mut [Vec<Found>],
+        refine_below: f64,
+    ) {
         let tau_h = r.horizon(self.tuning.residual);
         let segments = self.segments(r, tau_h);
         // The grid: every segment's ends and points 0.1 s apart near now, wider later; each node
@@ -401,7 +444,7 @@ impl<'a> Certificate<'a> {
                         tau,
                         value: vals[j],
                     },
-                    None if vals[j] < REFINE_BELOW * scale => {
+                    None if vals[j] < refine_below * scale => {
                         let (tm, value) =
                             self.brent(r, item, t, (taus[j - 1].0, taus[j + 1].0), (tau, vals[j]));
                         Found {
@@ -526,14 +569,28 @@ impl<'a> Certificate<'a> {
     /// `g` at a minimum, generic: interior minima at their fixed `τ`, boundaries at their own
     /// (state-dependent) time.
     pub fn value_generic<S: Real>(&self, r: &Rollout<S>, item: &Item, t: &S, found: &Found) -> S {
+        self.value_generic_with(r, item, t, found, &self.gains(), None)
+    }
+
+    /// [`Self::value_generic`] with the gains given (for their derivatives) and, for an
+    /// interior minimum, its time given (for the derivatives of the minimiser).
+    pub fn value_generic_with<S: Real>(
+        &self,
+        r: &Rollout<S>,
+        item: &Item,
+        t: &S,
+        found: &Found,
+        gains: &[S; 2],
+        interior_tau: Option<S>,
+    ) -> S {
         let tau_h = r.horizon(self.tuning.residual);
         let at = |tau: S| {
             let p = r.at(&tau);
-            self.g_at(item, &p, &(t.clone() + tau.clone()), &tau, false)
+            self.g_at_with(item, &p, &(t.clone() + tau.clone()), &tau, false, gains)
         };
         match found.candidate {
-            Candidate::Interior(tau) => at(S::cst(tau)),
-            Candidate::Tail => self.tail_min(r, item, t, &tau_h).0,
+            Candidate::Interior(tau) => at(interior_tau.unwrap_or_else(|| S::cst(tau))),
+            Candidate::Tail => self.tail_min_with(r, item, t, &tau_h, gains).0,
             Candidate::At(b) => {
                 let tb = match b {
                     Boundary::Now => S::cst(0.0),
@@ -546,6 +603,169 @@ impl<'a> Certificate<'a> {
                 } else {
                     at(tb)
                 }
+            }
+        }
+    }
+}
+
+/// A certificate row with its derivatives with respect to `w = (px, py, θ, v, δ, a, p1, p2)`,
+/// for training through it: `a · u̇ + c ≥ 0`, `∂a_k/∂w_j = da[k][j]`, `∂c/∂w_j = dc[j]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RowGradient {
+    /// `a`.
+    pub a: [f64; 2],
+    /// `c`.
+    pub c: f64,
+    /// `∂a/∂w`.
+    pub da: [[f64; 8]; 2],
+    /// `∂c/∂w`.
+    pub dc: [f64; 8],
+}
+
+impl Certificate<'_> {
+    /// The row of `found` (a minimum of `item`'s certificate at `(x, u, t)`) and its derivatives
+    /// with respect to the state, the controls and the gains: second derivatives of `g` by nested
+    /// dual numbers, with the drift direction `h(x, u)` (`xdot`, Jacobian `jac[i][j] = ∂h_i/∂w_j`
+    /// for `j < 6`) differentiated too, and, at an interior minimum, the minimiser's own
+    /// sensitivity `∂τ*/∂w = −(∂²g/∂τ∂w) / (∂²g/∂τ²)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn row_gradient(
+        &self,
+        item: &Item,
+        x: &[f64; 4],
+        u: &[f64; 2],
+        xdot: &[f64; 4],
+        jac: &[[f64; 6]; 4],
+        t: f64,
+        found: &Found,
+    ) -> RowGradient {
+        use nalgebra::{Const, SVector};
+        use num_dual::{Derivative, DualSVec64, DualVec};
+        // Inner directions: δ, a, the drift (h(x, u), ∂/∂t), τ. Outer: w (8) and τ.
+        type Inner = DualSVec64<4>;
+        type Outer = DualVec<Inner, Const<9>>;
+        let inner = |re: f64, eps: [f64; 4]| Inner::new(re, Derivative::some(SVector::from(eps)));
+        let outer =
+            |re: Inner, eps: [Inner; 9]| Outer::new(re, Derivative::some(SVector::from(eps)));
+        let zero = || Inner::from(0.0);
+        let xd: [Outer; 4] = std::array::from_fn(|i| {
+            let eps: [Inner; 9] = std::array::from_fn(|j| {
+                let jv = if j < 6 { jac[i][j] } else { 0.0 };
+                inner(if j == i { 1.0 } else { 0.0 }, [0.0, 0.0, jv, 0.0])
+            });
+            outer(inner(x[i], [0.0, 0.0, xdot[i], 0.0]), eps)
+        });
+        let ud: [Outer; 2] = std::array::from_fn(|k| {
+            let mut d = [0.0; 4];
+            d[k] = 1.0;
+            let eps: [Inner; 9] =
+                std::array::from_fn(|j| Inner::from(if j == 4 + k { 1.0 } else { 0.0 }));
+            outer(inner(u[k], d), eps)
+        });
+        let td = outer(
+            inner(t, [0.0, 0.0, 1.0, 0.0]),
+            std::array::from_fn(|_| zero()),
+        );
+        let gain = |re: f64, j: usize| {
+            let eps: [Inner; 9] =
+                std::array::from_fn(|i| Inner::from(if i == j { 1.0 } else { 0.0 }));
+            outer(Inner::from(re), eps)
+        };
+        let gains = [gain(self.gains.p1, 6), gain(self.gains.p2, 7)];
+        let interior = match found.candidate {
+            Candidate::Interior(tau) => Some(outer(
+                inner(tau, [0.0, 0.0, 0.0, 1.0]),
+                std::array::from_fn(|j| Inner::from(if j == 8 { 1.0 } else { 0.0 })),
+            )),
+            _ => None,
+        };
+        let is_interior = interior.is_some();
+        let r = Rollout::new(self.law, self.wheelbase, xd, ud);
+        let g = self.value_generic_with(&r, item, &td, found, &gains, interior);
+        let part = |d: &Inner, k: usize| d.eps.0.as_ref().map_or(0.0, |e| e[k]);
+        let eps: Vec<Inner> = match &g.eps.0 {
+            Some(e) => e.iter().cloned().collect(),
+            None => vec![zero(); 9],
+        };
+        let floor = self.tuning.tolerance * item_scale(item);
+        let alpha = self.tuning.gain;
+        let g_re = &g.re;
+        let a = [part(g_re, 0), part(g_re, 1)];
+        let c = part(g_re, 2) + alpha * (g_re.re + floor);
+        // ∂τ*/∂w_j at an interior minimum (zero at a kink, the horizon or now, whose times are
+        // already functions of the state inside the rollout).
+        let dtau: [f64; 8] = if is_interior {
+            let gtt = part(&eps[8], 3);
+            std::array::from_fn(|j| {
+                if gtt > 0.0 {
+                    -part(&eps[j], 3) / gtt
+                } else {
+                    0.0
+                }
+            })
+        } else {
+            [0.0; 8]
+        };
+        let mut da = [[0.0; 8]; 2];
+        let mut dc = [0.0; 8];
+        for j in 0..8 {
+            for (k, dak) in da.iter_mut().enumerate() {
+                dak[j] = part(&eps[j], k) + part(&eps[8], k) * dtau[j];
+            }
+            dc[j] = part(&eps[j], 2)
+                + part(&eps[8], 2) * dtau[j]
+                + alpha * (eps[j].re + part(g_re, 3) * dtau[j]);
+        }
+        RowGradient { a, c, da, dc }
+    }
+}
+
+impl Certificate<'_> {
+    /// Refines every interior minimum of `found` (from [`Self::minima_refined`] at `(x, u, t)`)
+    /// to the root of `∂g/∂τ` by Newton's method on an exact slope (a dual number in `τ`): the
+    /// value search locates a flat minimum only to `√ε` of its time, and training differentiates
+    /// the rows at the minimiser, where an error in `τ` times `∂a/∂τ` would show.
+    pub fn polish(
+        &self,
+        x: &[f64; 4],
+        u: &[f64; 2],
+        t: f64,
+        items: &[Item],
+        found: &mut [Vec<Found>],
+    ) {
+        type D1 = Dn<1>;
+        let r = Rollout::new(self.law, self.wheelbase, x.map(D1::cst), u.map(D1::cst));
+        let slope = |item: &Item, tau: f64| {
+            let tv = D1::var(tau, 0);
+            let g = self.g_at(item, &r.at(&tv), &(tv + t), &tv, false);
+            (g.re, g.eps[0])
+        };
+        for (item, fq) in items.iter().zip(found.iter_mut()) {
+            for f in fq.iter_mut() {
+                let Candidate::Interior(mut tau) = f.candidate else {
+                    continue;
+                };
+                for _ in 0..4 {
+                    let d = 1e-5 * (1.0 + tau);
+                    let (_, s0) = slope(item, tau);
+                    let (_, sp) = slope(item, tau + d);
+                    let (_, sm) = slope(item, (tau - d).max(0.0));
+                    let g2 = (sp - sm) / (tau + d - (tau - d).max(0.0));
+                    if g2.is_nan() || g2 <= 0.0 {
+                        break;
+                    }
+                    let step = (s0 / g2).clamp(-1e-3, 1e-3);
+                    tau = (tau - step).max(0.0);
+                    if step.abs() < 1e-13 * (1.0 + tau) {
+                        break;
+                    }
+                }
+                let (value, _) = slope(item, tau);
+                *f = Found {
+                    candidate: Candidate::Interior(tau),
+                    tau,
+                    value,
+                };
             }
         }
     }

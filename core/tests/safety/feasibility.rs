@@ -3,8 +3,8 @@
 //! against finite differences.
 
 use dcbf_core::feasibility::{
-    default_library, item_scale, Certificate, CertificateTuning, Feasibility, FeasibilityConfig,
-    Found, Gains, LawTuning, Rollout,
+    default_library, item_scale, Candidate, Certificate, CertificateTuning, Feasibility,
+    FeasibilityConfig, Found, Gains, LawTuning, Rollout,
 };
 use dcbf_core::hocbf::{BarrierMode, Item};
 use dcbf_core::prelude::*;
@@ -360,4 +360,122 @@ fn boundary_starts_stay_safe_and_feasible_under_stress() {
         }
     }
     assert_eq!(episodes, 24);
+}
+
+/// The second derivatives that training chains through: every row's `∂a/∂w`, `∂c/∂w` for
+/// `w = (x, u, p1, p2)` against central differences of the row itself, the minimum re-found at
+/// each perturbed point (so an interior minimiser's own motion is in the comparison).
+#[wasm_bindgen_test(unsupported = test)]
+fn row_gradients_for_training_match_finite_differences() {
+    let cs = CaseStudy::default();
+    let bounds = cs.bounds();
+    let mut rng = SimRng::new(23);
+    let mut checked = 0;
+    for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+        for _ in 0..40 {
+            let (x, u, o) = random_state(&mut rng);
+            let t = rng.uniform(0.0, 1.0);
+            let items = mode.items(&cs, &[o]);
+            let gains = Gains {
+                p1: rng.uniform(2.0, 3.5),
+                p2: rng.uniform(2.0, 3.5),
+            };
+            for spec in default_library() {
+                let law = spec.resolve(&LawTuning::default(), &bounds, x[3], u, &[o]);
+                let at = |w: &[f64; 8]| -> (Vec<Vec<Found>>, Vec<([f64; 2], f64)>) {
+                    let cert = Certificate {
+                        gains: Gains { p1: w[6], p2: w[7] },
+                        ..certificate(&items, law)
+                    };
+                    let (xs, us) = ([w[0], w[1], w[2], w[3]], [w[4], w[5]]);
+                    let mut xdot = [0.0; 4];
+                    cs.bicycle().h(&xs, &us, &mut xdot);
+                    let r = cert.rollout(&xs, &us);
+                    let mut found = vec![Vec::new(); items.len()];
+                    cert.minima_refined(&r, &items, t, &mut found, f64::INFINITY);
+                    cert.polish(&xs, &us, t, &items, &mut found);
+                    let mut rows = Vec::new();
+                    cert.rows_items(&items, &xs, &us, &xdot, t, &found, &mut rows);
+                    (found, rows)
+                };
+                let w0 = [x[0], x[1], x[2], x[3], u[0], u[1], gains.p1, gains.p2];
+                let (found, _) = at(&w0);
+                let cert = Certificate {
+                    gains,
+                    ..certificate(&items, law)
+                };
+                let mut xdot = [0.0; 4];
+                cs.bicycle().h(&x, &u, &mut xdot);
+                let (st, ct, td) = (x[2].sin(), x[2].cos(), u[0].tan());
+                let l = cs.wheelbase;
+                let jac = [
+                    [0.0, 0.0, -x[3] * st, ct, 0.0, 0.0],
+                    [0.0, 0.0, x[3] * ct, st, 0.0, 0.0],
+                    [0.0, 0.0, 0.0, td / l, x[3] * (1.0 + td * td) / l, 0.0],
+                    [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+                ];
+                for (q, (item, fq)) in items.iter().zip(&found).enumerate() {
+                    for f in fq.iter().filter(|f| f.value > -1e5) {
+                        let rg = cert.row_gradient(item, &x, &u, &xdot, &jac, t, f);
+                        // The matching minimum at a perturbed point: same kind, nearest τ.
+                        let row_near = |w: &[f64; 8]| -> Option<([f64; 2], f64)> {
+                            let (found2, rows2) = at(w);
+                            let offset: usize = found2[..q].iter().map(|v| v.len()).sum();
+                            let kind = |c: &Candidate| std::mem::discriminant(c);
+                            found2[q]
+                                .iter()
+                                .enumerate()
+                                .filter(|(_, g)| kind(&g.candidate) == kind(&f.candidate))
+                                .min_by(|a, b| {
+                                    (a.1.tau - f.tau).abs().total_cmp(&(b.1.tau - f.tau).abs())
+                                })
+                                .filter(|(_, g)| (g.tau - f.tau).abs() < 0.05)
+                                .map(|(i, _)| rows2[offset + i])
+                        };
+                        for j in 0..8 {
+                            // Richardson's extrapolation of two central differences: the row
+                            // can be strongly curved (near its steering target the law's band
+                            // end is logarithmic in the angle).
+                            let h = 1e-5 * (1.0 + w0[j].abs());
+                            let diff = |h: f64| -> Option<([f64; 2], f64)> {
+                                let (mut wp, mut wm) = (w0, w0);
+                                wp[j] += h;
+                                wm[j] -= h;
+                                let (p, m) = (row_near(&wp)?, row_near(&wm)?);
+                                let d = |a: f64, b: f64| (a - b) / (2.0 * h);
+                                Some(([d(p.0[0], m.0[0]), d(p.0[1], m.0[1])], d(p.1, m.1)))
+                            };
+                            let (Some(d1), Some(d2)) = (diff(h), diff(0.5 * h)) else {
+                                continue;
+                            };
+                            let rich = |a: f64, b: f64| (4.0 * b - a) / 3.0;
+                            let scale = item_scale(item);
+                            for k in 0..2 {
+                                let want = rich(d1.0[k], d2.0[k]);
+                                let tol = 1e-4 * (scale + want.abs() + rg.da[k][j].abs());
+                                assert!(
+                                    (rg.da[k][j] - want).abs() <= tol,
+                                    "{mode:?} {} {:?} da[{k}][{j}]: {} vs {want}",
+                                    spec.name,
+                                    f.candidate,
+                                    rg.da[k][j]
+                                );
+                            }
+                            let want = rich(d1.1, d2.1);
+                            let tol = 1e-4 * (scale + want.abs() + rg.dc[j].abs());
+                            assert!(
+                                (rg.dc[j] - want).abs() <= tol,
+                                "{mode:?} {} {:?} dc[{j}]: {} vs {want}",
+                                spec.name,
+                                f.candidate,
+                                rg.dc[j]
+                            );
+                            checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(checked > 500, "{checked}");
 }

@@ -4,20 +4,27 @@
 //! `P_b ∈ ℝ^PROBLEM_DIM` (layout in [`col`]), the op solves
 //!
 //! ```text
-//! u̇* = argmin ½|ŷ − y|²   s.t.   −a·ŷ ≤ c                 (dCBF row, RowKind::Safety)
+//! u̇* = argmin ½|ŷ − y|²   s.t.   −a_q·ŷ ≤ c_q               (dCBF rows, RowKind::Safety)
 //!                               ŷ_i ≤ k (u_max,i − u_i)    (RowKind::Hard)
 //!                              −ŷ_i ≤ k (u_i − u_min,i)    (RowKind::Hard), i = δ, a
+//!                              −a_F·ŷ ≤ c_F               (feasibility rows, RowKind::Safety)
 //! ```
 //!
-//! with the dCBF row `(a, c)` from [`BicycleDisk`] for the case study's disk around the
-//! obstacle `(x0, y0, vx)` (the rows and their order are those of
-//! [`dcbf_core::filter::DcbfFilter`]), solved by [`DenseQp`]. The result is `u̇*` `[B, 2]`.
+//! with one dCBF row per safety item of the barrier mode (the disk's centre, or the footprint's
+//! four corners, [`BicycleItems`]) around the obstacle `(x0, y0, vx)`, and, when the op has a
+//! feasibility layer and the sample a backup law (column [`col::LAW`], chosen by the trainer at
+//! the period's start), one row per minimum of each item's certificate
+//! ([`dcbf_core::feasibility`]) — the rows and their order are those of
+//! [`dcbf_core::filter::DcbfFilter`]. Solved by [`DenseQp`]; the result is `u̇*` `[B, 2]`.
 //!
 //! Backward: [`dcbf_core::qp::backward`] gives `∂L/∂y`, `∂L/∂G`, `∂L/∂h`; these are chained
-//! through [`BicycleDisk::row_with_grad`] (`∂a/∂w`, `∂c/∂w` over
-//! `w = (px, py, θ, v, δ, a, p1, p2, ϑp)`, columns `0..9` of the problem row) and through the
-//! bound rows' right-hand sides (`∂h/∂u_i = ∓k`). The obstacle and time columns are constants:
-//! their gradient is zero. No maths is duplicated here: every derivative comes from dcbf-core.
+//! through [`BicycleItems::row_with_grad`] (`∂a/∂w`, `∂c/∂w` over
+//! `w = (px, py, θ, v, δ, a, p1, p2, ϑp)`, columns `0..9` of the problem row), through the
+//! bound rows' right-hand sides (`∂h/∂u_i = ∓k`) and through
+//! [`dcbf_core::feasibility::Certificate::row_gradient`] (the certificate rows' second
+//! derivatives, the minimiser's motion included). The obstacle, time and law columns are
+//! constants: their gradient is zero. No maths is duplicated here: every derivative comes from
+//! dcbf-core.
 //!
 //! Dtypes: computation is f64; f32 (or f64) tensors are accepted and each output/gradient
 //! has the dtype of the tensor it belongs to. CPU only.
@@ -29,10 +36,12 @@
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use dcbf_core::config::CaseStudy;
-use dcbf_core::hocbf::{BicycleDisk, DcbfRow, DcbfRowGrad, HocbfParams, RowSource};
+use dcbf_core::feasibility::{BackupLaw, Certificate, FeasibilityConfig, Found, Gains};
+use dcbf_core::hocbf::{BicycleItems, DcbfRow, DcbfRowGrad, HocbfParams, Item, RowSource};
 use dcbf_core::qp::{
     backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
 };
+use dcbf_core::safety::Safety;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
@@ -64,19 +73,20 @@ pub mod col {
     pub const OBS_VX: usize = 11;
     /// Time t, s (constant: zero gradient).
     pub const T: usize = 12;
+    /// The backup law: its index in the feasibility layer's library, or −1 for none (constant:
+    /// zero gradient).
+    pub const LAW: usize = 13;
 }
 
 /// Width of the problem row.
-pub const PROBLEM_DIM: usize = 13;
+pub const PROBLEM_DIM: usize = 14;
 /// Number of differentiated columns: `w = (px, py, θ, v, δ, a, p1, p2, ϑp)` = columns `0..9`,
 /// in the order of [`DcbfRowGrad`].
 pub const N_DIFF: usize = 9;
 /// Number of controls (width of `y` and of the output).
 pub const NU: usize = 2;
-/// Rows of the QP: one dCBF row, then two bound rows per control.
-pub const N_ROWS: usize = 1 + 2 * NU;
 
-/// Packs one problem row from its parts (see [`col`]).
+/// Packs one problem row from its parts (see [`col`]); `law` is the backup law's library index.
 pub fn pack_problem(
     x: [f64; 4],
     u: [f64; 2],
@@ -84,6 +94,7 @@ pub fn pack_problem(
     theta_p: f64,
     obstacle: [f64; 3],
     t: f64,
+    law: Option<usize>,
 ) -> [f64; PROBLEM_DIM] {
     [
         x[0],
@@ -99,20 +110,44 @@ pub fn pack_problem(
         obstacle[1],
         obstacle[2],
         t,
+        law.map_or(-1.0, |l| l as f64),
     ]
 }
 
 /// The QP of one sample, as built and solved by [`BarrierOp::solve_sample`].
 #[derive(Clone, Debug, Default)]
 pub struct SampleSolve {
-    /// The dCBF row.
-    pub row: DcbfRow,
-    /// `G`, row-major `[N_ROWS × 2]`: dCBF row first, then `+e_δ, −e_δ, +e_a, −e_a`.
+    /// The dCBF rows, one per item.
+    pub rows: Vec<DcbfRow>,
+    /// The items.
+    pub items: Vec<Item>,
+    /// The backup law and each item's certificate minima (one feasibility row each).
+    pub law: Option<BackupLaw>,
+    /// Per item, the minima whose rows follow the bound rows.
+    pub found: Vec<Vec<Found>>,
+    /// `G`, row-major `[rows × 2]`: dCBF rows, then `+e_δ, −e_δ, +e_a, −e_a`, then the
+    /// feasibility rows.
     pub g: Vec<f64>,
-    /// `h` `[N_ROWS]`.
+    /// `h`.
     pub h: Vec<f64>,
+    /// The rows' kinds.
+    pub kinds: Vec<RowKind>,
     /// The QP solution (`yhat` is `u̇*`).
     pub solution: QpSolution,
+}
+
+impl SampleSolve {
+    /// Whether any dCBF row is active.
+    pub fn dcbf_active(&self) -> bool {
+        self.solution.active[..self.rows.len()].iter().any(|&a| a)
+    }
+
+    /// Whether any feasibility row is active.
+    pub fn feasibility_active(&self) -> bool {
+        self.solution.active[self.rows.len() + 2 * NU..]
+            .iter()
+            .any(|&a| a)
+    }
 }
 
 /// The BarrierNet op for the case study; apply it with [`BarrierOp::apply`].
@@ -120,6 +155,8 @@ pub struct SampleSolve {
 pub struct BarrierOp {
     /// Case-study constants: wheelbase, disk radius and offset, control bounds and their gain.
     pub case: CaseStudy,
+    /// The barrier mode and the feasibility layer.
+    pub safety: Safety,
     /// What the forward passes solved (shared by clones of the op).
     pub counters: Arc<BarrierCounters>,
 }
@@ -129,15 +166,18 @@ pub struct BarrierOp {
 pub struct BarrierCounters {
     /// Samples solved.
     pub solved: AtomicUsize,
-    /// Samples whose dCBF row was active (the QP changed `y` through it).
+    /// Samples whose dCBF rows were active (the QP changed `y` through one).
     pub safety_active: AtomicUsize,
     /// Samples whose QP was infeasible and solved relaxed.
     pub relaxed: AtomicUsize,
+    /// Samples whose feasibility rows were active.
+    pub feasibility_active: AtomicUsize,
 }
 
 impl BarrierCounters {
-    /// `(solved, safety_active, relaxed)`, and resets them to zero.
+    /// `(solved, safety_active, relaxed)`, and resets them (and the feasibility count) to zero.
     pub fn take(&self) -> (usize, usize, usize) {
+        self.feasibility_active.swap(0, Ordering::Relaxed);
         (
             self.solved.swap(0, Ordering::Relaxed),
             self.safety_active.swap(0, Ordering::Relaxed),
@@ -146,13 +186,6 @@ impl BarrierCounters {
     }
 }
 
-const KINDS: [RowKind; N_ROWS] = [
-    RowKind::Safety,
-    RowKind::Hard,
-    RowKind::Hard,
-    RowKind::Hard,
-    RowKind::Hard,
-];
 const WEIGHTS: [f64; NU] = [1.0; NU];
 
 fn err(msg: impl std::fmt::Display) -> candle_core::Error {
@@ -198,11 +231,36 @@ pub(crate) fn tensor_2d(t: &Tensor, what: &str) -> Result<(usize, usize, Vec<f64
     Ok((r, c, v))
 }
 
+/// One sample's problem, unpacked.
+struct Unpacked {
+    source: BicycleItems,
+    params: HocbfParams,
+    /// Whether ϑp was raised to the feasibility layer's floor (then its gradient is zero).
+    floored: bool,
+    x: [f64; 4],
+    u: [f64; 2],
+    t: f64,
+    law: Option<BackupLaw>,
+}
+
 impl BarrierOp {
-    /// The op for `case` (use `CaseStudy::default()` for the paper's numbers).
+    /// The op for `case` with the paper's disk and no feasibility layer (use
+    /// `CaseStudy::default()` for the paper's numbers).
     pub fn new(case: CaseStudy) -> Self {
+        Self::with_safety(
+            case,
+            Safety {
+                feasibility: None,
+                ..Safety::default()
+            },
+        )
+    }
+
+    /// The op for `case` with the barrier mode and feasibility layer of `safety`.
+    pub fn with_safety(case: CaseStudy, safety: Safety) -> Self {
         Self {
             case,
+            safety,
             counters: Arc::default(),
         }
     }
@@ -213,17 +271,27 @@ impl BarrierOp {
         y.apply_op2(problem, self.clone())
     }
 
-    fn rows_for(&self, problem: &[f64]) -> (BicycleDisk, HocbfParams, [f64; 4], [f64; 2], f64) {
+    fn feasibility(&self) -> Option<&FeasibilityConfig> {
+        self.safety.feasibility.as_ref()
+    }
+
+    fn unpack(&self, problem: &[f64]) -> Result<Unpacked> {
         let obs = self.case.obstacle(
             problem[col::OBS_X0],
             problem[col::OBS_Y0],
             problem[col::OBS_VX],
         );
-        let source = BicycleDisk::new(self.case.bicycle(), vec![self.case.disk(obs)]);
-        let params = HocbfParams::new(
-            vec![problem[col::P1], problem[col::P2]],
-            problem[col::THETA_P],
-        );
+        let source = BicycleItems::new(&self.case, self.safety.barrier, &[obs]);
+        let mut theta = problem[col::THETA_P];
+        let mut floored = false;
+        if let Some(f) = self.feasibility() {
+            let floor = f.certificate.theta_floor;
+            if theta < floor {
+                theta = floor;
+                floored = true;
+            }
+        }
+        let params = HocbfParams::new(vec![problem[col::P1], problem[col::P2]], theta);
         let x = [
             problem[col::PX],
             problem[col::PY],
@@ -231,16 +299,49 @@ impl BarrierOp {
             problem[col::V],
         ];
         let u = [problem[col::DELTA], problem[col::ACCEL]];
-        (source, params, x, u, problem[col::T])
+        let law = match (self.feasibility(), problem[col::LAW]) {
+            (Some(f), l) if l >= 0.0 => {
+                let spec = f.library.get(l as usize).ok_or_else(|| {
+                    err(format!(
+                        "barrier op: law {l} is not in the library ({} laws)",
+                        f.library.len()
+                    ))
+                })?;
+                Some(spec.resolve(&f.laws, &self.case.bounds(), x[3], u, &[obs]))
+            }
+            _ => None,
+        };
+        Ok(Unpacked {
+            source,
+            params,
+            floored,
+            x,
+            u,
+            t: problem[col::T],
+            law,
+        })
     }
 
-    /// Fills `g`, `h` from the dCBF row and the bounds, in the filter's order.
-    fn assemble(&self, row: &DcbfRow, u: &[f64; 2], out: &mut SampleSolve) {
-        out.g.clear();
-        out.h.clear();
-        out.g.extend(row.a.iter().map(|a| -a));
-        out.h.push(row.c);
-        self.case.bounds().append_rows(u, &mut out.g, &mut out.h);
+    fn certificate<'a>(
+        &self,
+        law: BackupLaw,
+        items: &'a [Item],
+        p: &HocbfParams,
+    ) -> Certificate<'a> {
+        let tuning = self
+            .feasibility()
+            .map(|f| f.certificate)
+            .unwrap_or_default();
+        Certificate {
+            law,
+            wheelbase: self.case.wheelbase,
+            items,
+            gains: Gains {
+                p1: p.p[0],
+                p2: p.p[1],
+            },
+            tuning,
+        }
     }
 
     /// Builds and solves the QP of one sample (`y` of length 2, `problem` of length
@@ -259,19 +360,50 @@ impl BarrierOp {
                 problem.len()
             );
         }
-        let (source, params, x, u, t) = self.rows_for(problem);
-        source
-            .row(0, &params, &x, &u, t, &mut out.row)
-            .map_err(|e| err(format!("barrier op: HOCBF chain: {e}")))?;
-        let row = std::mem::take(&mut out.row);
-        self.assemble(&row, &u, out);
-        out.row = row;
+        let s = self.unpack(problem)?;
+        let n = s.source.n_rows();
+        out.rows.resize(n, DcbfRow::default());
+        out.g.clear();
+        out.h.clear();
+        out.kinds.clear();
+        for k in 0..n {
+            s.source
+                .row(k, &s.params, &s.x, &s.u, s.t, &mut out.rows[k])
+                .map_err(|e| err(format!("barrier op: HOCBF chain: {e}")))?;
+            out.g.extend(out.rows[k].a.iter().map(|a| -a));
+            out.h.push(out.rows[k].c);
+            out.kinds.push(RowKind::Safety);
+        }
+        self.case.bounds().append_rows(&s.u, &mut out.g, &mut out.h);
+        out.kinds.extend([RowKind::Hard; 2 * NU]);
+        out.items.clone_from(&s.source.items);
+        out.law = s.law;
+        out.found.clear();
+        if let Some(law) = s.law {
+            let cert = self.certificate(law, &out.items, &s.params);
+            let r = cert.rollout(&s.x, &s.u);
+            let mut found = vec![Vec::new(); out.items.len()];
+            // Every minimum refined and polished: its row is then a differentiable function of
+            // the problem, which the backward pass differentiates.
+            cert.minima_refined(&r, &out.items, s.t, &mut found, f64::INFINITY);
+            cert.polish(&s.x, &s.u, s.t, &out.items, &mut found);
+            let mut xdot = [0.0; 4];
+            dcbf_core::system::ControlSystem::h(&self.case.bicycle(), &s.x, &s.u, &mut xdot);
+            let mut rows = Vec::new();
+            cert.rows_items(&out.items, &s.x, &s.u, &xdot, s.t, &found, &mut rows);
+            for (a, c) in rows {
+                out.g.extend([-a[0], -a[1]]);
+                out.h.push(c);
+                out.kinds.push(RowKind::Safety);
+            }
+            out.found = found;
+        }
         let p = QpProblem {
             weights: &WEIGHTS,
             y,
             g: &out.g,
             h: &out.h,
-            kinds: &KINDS,
+            kinds: &out.kinds,
         };
         qp.solve(&p, &mut out.solution)
             .map_err(|e| err(format!("barrier op: QP: {e}")))
@@ -287,7 +419,7 @@ impl BarrierOp {
     /// Gradient of one sample: given `∂L/∂u̇*` (`grad_out`, length 2), returns `∂L/∂y` and
     /// `∂L/∂problem` (length [`PROBLEM_DIM`], zero in the constant columns).
     ///
-    /// Re-solves the sample (the solver is deterministic) and evaluates the dCBF row with its
+    /// Re-solves the sample (the solver is deterministic) and evaluates the rows with their
     /// gradients, then chains `dcbf_core::qp::backward` through them (and, for a relaxed
     /// solve, through the relaxation slack).
     pub fn grad_sample(
@@ -303,6 +435,7 @@ impl BarrierOp {
         self.grad_sample_with(&mut qp, &mut work, &mut rg, &mut qg, y, problem, grad_out)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn grad_sample_with(
         &self,
         qp: &mut DenseQp,
@@ -317,36 +450,76 @@ impl BarrierOp {
             candle_core::bail!("barrier op: grad has {} entries, need {NU}", grad_out.len());
         }
         self.solve_sample_with(qp, y, problem, work)?;
-        let (source, params, x, u, t) = self.rows_for(problem);
-        let mut row = DcbfRow::default();
-        source
-            .row_with_grad(0, &params, &x, &u, t, &mut row, rg)
-            .map_err(|e| err(format!("barrier op: HOCBF chain: {e}")))?;
-        debug_assert_eq!(rg.n_vars, N_DIFF);
+        let s = self.unpack(problem)?;
         let p = QpProblem {
             weights: &WEIGHTS,
             y,
             g: &work.g,
             h: &work.h,
-            kinds: &KINDS,
+            kinds: &work.kinds,
         };
         backward(&p, &work.solution, grad_out, qg)
             .map_err(|e| err(format!("barrier op: QP backward: {e}")))?;
         let mut dy = [0.0; NU];
         dy.copy_from_slice(&qg.dy);
         let mut dp = [0.0; PROBLEM_DIM];
-        // Row 0: G_0 = −a, h_0 = c.
-        for j in 0..N_DIFF {
-            let mut s = qg.dh[0] * rg.dc[j];
-            for k in 0..NU {
-                s -= qg.dg[k] * rg.da[k * N_DIFF + j];
+        // dCBF rows: G_k = −a_k, h_k = c_k.
+        let n = work.rows.len();
+        let mut row = DcbfRow::default();
+        for k in 0..n {
+            if qg.dh[k] == 0.0 && qg.dg[k * NU..(k + 1) * NU].iter().all(|&v| v == 0.0) {
+                continue;
             }
-            dp[j] = s;
+            s.source
+                .row_with_grad(k, &s.params, &s.x, &s.u, s.t, &mut row, rg)
+                .map_err(|e| err(format!("barrier op: HOCBF chain: {e}")))?;
+            debug_assert_eq!(rg.n_vars, N_DIFF);
+            for j in 0..N_DIFF {
+                if j == col::THETA_P && s.floored {
+                    continue;
+                }
+                let mut v = qg.dh[k] * rg.dc[j];
+                for m in 0..NU {
+                    v -= qg.dg[k * NU + m] * rg.da[m * N_DIFF + j];
+                }
+                dp[j] += v;
+            }
         }
         // Bound rows: h = k(u_max,i − u_i) and k(u_i − u_min,i).
         let kb = self.case.bounds().gain;
         for i in 0..NU {
-            dp[col::DELTA + i] += kb * (qg.dh[2 + 2 * i] - qg.dh[1 + 2 * i]);
+            dp[col::DELTA + i] += kb * (qg.dh[n + 2 * i + 1] - qg.dh[n + 2 * i]);
+        }
+        // Feasibility rows: G = −a_F, h = c_F, through the certificate's second derivatives.
+        if let Some(law) = work.law {
+            let cert = self.certificate(law, &work.items, &s.params);
+            let mut xdot = [0.0; 4];
+            dcbf_core::system::ControlSystem::h(&self.case.bicycle(), &s.x, &s.u, &mut xdot);
+            let (st, ct) = (s.x[2].sin(), s.x[2].cos());
+            let (v, td, l) = (s.x[3], s.u[0].tan(), self.case.wheelbase);
+            let jac = [
+                [0.0, 0.0, -v * st, ct, 0.0, 0.0],
+                [0.0, 0.0, v * ct, st, 0.0, 0.0],
+                [0.0, 0.0, 0.0, td / l, v * (1.0 + td * td) / l, 0.0],
+                [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            ];
+            let mut r = n + 2 * NU;
+            for (item, fq) in work.items.iter().zip(&work.found) {
+                for f in fq {
+                    let dgr = &qg.dg[r * NU..(r + 1) * NU];
+                    if qg.dh[r] != 0.0 || dgr.iter().any(|&v| v != 0.0) {
+                        let rgf = cert.row_gradient(item, &s.x, &s.u, &xdot, &jac, s.t, f);
+                        for j in 0..8 {
+                            let mut v = qg.dh[r] * rgf.dc[j];
+                            for m in 0..NU {
+                                v -= dgr[m] * rgf.da[m][j];
+                            }
+                            dp[j] += v;
+                        }
+                    }
+                    r += 1;
+                }
+            }
         }
         Ok((dy, dp))
     }
@@ -386,8 +559,11 @@ impl CustomOp2 for BarrierOp {
             out.extend_from_slice(&work.solution.yhat);
             let c = &self.counters;
             c.solved.fetch_add(1, Ordering::Relaxed);
-            if work.solution.active[0] {
+            if work.dcbf_active() {
                 c.safety_active.fetch_add(1, Ordering::Relaxed);
+            }
+            if work.feasibility_active() {
+                c.feasibility_active.fetch_add(1, Ordering::Relaxed);
             }
             if work.solution.status != QpStatus::Solved {
                 c.relaxed.fetch_add(1, Ordering::Relaxed);
@@ -443,6 +619,7 @@ mod tests {
     use super::*;
     use candle_core::{Device, Var};
     use dcbf_core::filter::DcbfFilter;
+    use dcbf_core::safety::Safety;
 
     /// splitmix64, for seeded test data.
     struct Rng(u64);
@@ -478,6 +655,7 @@ mod tests {
             rng.range(0.5, 3.0),
             [x0, y0, rng.range(6.0, 12.0)],
             rng.range(0.0, 0.5),
+            None,
         );
         let y = [rng.range(-0.8, 0.8), rng.range(-4.0, 4.0)];
         (y, p)
@@ -486,9 +664,9 @@ mod tests {
     /// Moves `y` so that the dCBF row is violated by `margin` (pushes into the obstacle).
     fn push_into_obstacle(op: &BarrierOp, y: [f64; 2], p: &[f64], margin: f64) -> [f64; 2] {
         let s = op.solve_sample(&y, p).unwrap();
-        let a = &s.row.a;
+        let a = &s.rows[0].a;
         let n2 = a[0] * a[0] + a[1] * a[1];
-        let viol = (a[0] * y[0] + a[1] * y[1] + s.row.c + margin) / n2;
+        let viol = (a[0] * y[0] + a[1] * y[1] + s.rows[0].c + margin) / n2;
         [y[0] - viol * a[0], y[1] - viol * a[1]]
     }
 
@@ -498,7 +676,7 @@ mod tests {
         if s.solution.status != QpStatus::Solved {
             return false;
         }
-        (0..N_ROWS).all(|i| {
+        (0..s.h.len()).all(|i| {
             let gi = &s.g[i * NU..(i + 1) * NU];
             let norm = (gi[0] * gi[0] + gi[1] * gi[1]).sqrt();
             let slack = (s.h[i] - gi[0] * s.solution.yhat[0] - gi[1] * s.solution.yhat[1]) / norm;
@@ -540,7 +718,7 @@ mod tests {
             if !non_degenerate(&s, 1e-3) {
                 continue;
             }
-            let is_active = s.solution.lambda[0] > 0.0;
+            let is_active = s.dcbf_active();
             let bucket = if is_active {
                 &mut active
             } else {
@@ -577,7 +755,7 @@ mod tests {
         let (mut n_active, mut n_relaxed, mut worst) = (0, 0, 0.0_f64);
         for (i, (y, p)) in ys.iter().zip(&ps).enumerate() {
             let obs = cs.obstacle(p[col::OBS_X0], p[col::OBS_Y0], p[col::OBS_VX]);
-            let rows = BicycleDisk::new(cs.bicycle(), vec![cs.disk(obs)]);
+            let rows = dcbf_core::hocbf::BicycleDisk::new(cs.bicycle(), vec![cs.disk(obs)]);
             let params = HocbfParams::new(vec![p[col::P1], p[col::P2]], p[col::THETA_P]);
             let mut filter = DcbfFilter::new(rows, cs.bounds(), params);
             filter.filter(&p[0..4], &p[4..6], p[col::T], y).unwrap();
@@ -624,6 +802,18 @@ mod tests {
     fn gradient_matches_central_differences() {
         let op = BarrierOp::new(CaseStudy::default());
         let samples = gradcheck_samples(&op, 40);
+        check_gradients(&op, &samples, 1e-5, true);
+    }
+
+    /// Autograd against central differences of the op, column by column, for `samples`
+    /// (`(y, problem, active)`); `theta_rule`: ϑp has a gradient exactly when a dCBF row is
+    /// active.
+    fn check_gradients(
+        op: &BarrierOp,
+        samples: &[([f64; 2], [f64; PROBLEM_DIM], bool)],
+        tol: f64,
+        theta_rule: bool,
+    ) {
         let b = samples.len();
         let ys: Vec<[f64; 2]> = samples.iter().map(|s| s.0).collect();
         let ps: Vec<[f64; PROBLEM_DIM]> = samples.iter().map(|s| s.1).collect();
@@ -659,13 +849,13 @@ mod tests {
             };
             let (plus, minus) = if is_y {
                 (
-                    losses(&op, &shifted(1.0), &pt, &w),
-                    losses(&op, &shifted(-1.0), &pt, &w),
+                    losses(op, &shifted(1.0), &pt, &w),
+                    losses(op, &shifted(-1.0), &pt, &w),
                 )
             } else {
                 (
-                    losses(&op, &yt, &shifted(1.0), &w),
-                    losses(&op, &yt, &shifted(-1.0), &w),
+                    losses(op, &yt, &shifted(1.0), &w),
+                    losses(op, &yt, &shifted(-1.0), &w),
                 )
             };
             (0..b)
@@ -708,18 +898,111 @@ mod tests {
             for c in N_DIFF..PROBLEM_DIM {
                 assert_eq!(gp[i][c], 0.0, "constant column {c} has a gradient");
             }
-            if samples[i].2 {
-                // The gains only matter through an active dCBF row.
-                assert!(gp[i][col::THETA_P] != 0.0);
-            } else {
-                assert_eq!(gp[i][col::THETA_P], 0.0);
+            if theta_rule {
+                if samples[i].2 {
+                    // The gains only matter through an active dCBF row.
+                    assert!(gp[i][col::THETA_P] != 0.0);
+                } else {
+                    assert_eq!(gp[i][col::THETA_P], 0.0);
+                }
             }
         }
         eprintln!(
             "gradient check over {b} samples: max relative error {worst:e} at {worst_at}; \
                    max pure relative error (|g| > 1e-6·scale) {worst_pure:e}"
         );
-        assert!(worst < 1e-5, "max relative error {worst:e} at {worst_at}");
+        assert!(worst < tol, "max relative error {worst:e} at {worst_at}");
+    }
+
+    /// The footprint's corner rows: gradients through them against central differences.
+    #[test]
+    fn footprint_gradient_matches_central_differences() {
+        use dcbf_core::hocbf::BarrierMode;
+        let op = BarrierOp::with_safety(
+            CaseStudy::default(),
+            Safety {
+                barrier: BarrierMode::Footprint,
+                feasibility: None,
+            },
+        );
+        let samples = gradcheck_samples(&op, 20);
+        check_gradients(&op, &samples, 1e-5, true);
+    }
+
+    /// The feasibility rows (disk and footprint): samples whose QP has a certificate row
+    /// active, pushed there by the reference; gradients through the certificate's second
+    /// derivatives against central differences of the op.
+    #[test]
+    fn feasibility_gradient_matches_central_differences() {
+        use dcbf_core::feasibility::{Feasibility, Gains};
+        use dcbf_core::hocbf::BarrierMode;
+        for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+            let cs = CaseStudy::default();
+            let op = BarrierOp::with_safety(
+                cs.clone(),
+                Safety {
+                    barrier: mode,
+                    ..Safety::default()
+                },
+            );
+            let cfg = op.safety.feasibility.clone().unwrap();
+            let mut rng = Rng(31);
+            let mut samples = Vec::new();
+            for _ in 0..20_000 {
+                if samples.len() == 12 {
+                    break;
+                }
+                let (y, mut p) = random_sample(&mut rng);
+                p[col::THETA_P] = rng.range(2.0, 4.0);
+                let obs = cs.obstacle(p[col::OBS_X0], p[col::OBS_Y0], p[col::OBS_VX]);
+                let f = Feasibility::new(
+                    cfg.clone(),
+                    mode.items(&cs, &[obs]),
+                    cs.wheelbase,
+                    cs.bounds(),
+                );
+                let x = [p[0], p[1], p[2], p[3]];
+                let v = f.certify(
+                    &x,
+                    &[p[4], p[5]],
+                    p[col::T],
+                    Gains {
+                        p1: p[col::P1],
+                        p2: p[col::P2],
+                    },
+                );
+                if !(v.score > 0.0 && v.score < 0.3) {
+                    continue;
+                }
+                p[col::LAW] = v.best as f64;
+                // Push y against the first feasibility row.
+                let s = op.solve_sample(&y, &p).unwrap();
+                let first = s.rows.len() + 2 * NU;
+                if s.h.len() <= first {
+                    continue;
+                }
+                let ga = &s.g[first * NU..(first + 1) * NU];
+                let n2 = ga[0] * ga[0] + ga[1] * ga[1];
+                if n2 == 0.0 {
+                    continue;
+                }
+                // G·ŷ = h + margin: past the row.
+                let gy = ga[0] * y[0] + ga[1] * y[1];
+                let over = (s.h[first] + rng.range(0.5, 5.0) - gy) / n2;
+                let y = [y[0] + over * ga[0], y[1] + over * ga[1]];
+                let s = op.solve_sample(&y, &p).unwrap();
+                if !s.feasibility_active() || !non_degenerate(&s, 1e-3) {
+                    continue;
+                }
+                samples.push((y, p, s.dcbf_active()));
+            }
+            assert!(
+                samples.len() >= 6,
+                "{mode:?}: only {} samples",
+                samples.len()
+            );
+            check_gradients(&op, &samples, 1e-5, false);
+        }
     }
 
     #[test]
@@ -745,6 +1028,7 @@ mod tests {
                 rng.range(0.5, 3.0),
                 [x0, 0.0, rng.range(0.0, 4.0)],
                 0.0,
+                None,
             );
             let y = [rng.range(-1.0, 1.0), rng.range(-4.0, 4.0)];
             let s = op.solve_sample(&y, &p).unwrap();

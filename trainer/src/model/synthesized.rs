@@ -17,7 +17,9 @@
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use dcbf_core::config::CaseStudy;
+use dcbf_core::feasibility::{Feasibility, Gains as LawGains};
 use dcbf_core::policy::{Gains, Kind, ModelConfig, ThetaP};
+use dcbf_core::safety::Safety;
 use dcbf_core::system::Bicycle;
 
 use super::barrier_op::BarrierOp;
@@ -101,6 +103,8 @@ pub struct TrainModel {
     base_gains: [f64; 2],
     system: SystemOp<Bicycle>,
     barrier: BarrierOp,
+    /// The offset of ϑp in parameter mode (the head's is in its configuration).
+    theta_min: f64,
     /// The ODE solver of a period.
     pub solver: Solver,
     /// The control period, s.
@@ -121,7 +125,7 @@ impl TrainModel {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         case: &CaseStudy,
-        mut config: ModelConfig,
+        config: ModelConfig,
         theta_mode: ThetaMode,
         initial_theta_p: f64,
         solver: Solver,
@@ -129,11 +133,49 @@ impl TrainModel {
         dtype: DType,
         seed: u64,
     ) -> Result<Self> {
+        let safety = Safety {
+            feasibility: None,
+            ..Safety::default()
+        };
+        Self::new_for(
+            case,
+            config,
+            theta_mode,
+            initial_theta_p,
+            solver,
+            loss_scale,
+            dtype,
+            seed,
+            safety,
+        )
+    }
+
+    /// [`Self::new`] trained with the barrier mode and feasibility layer of `safety`. With a
+    /// feasibility layer ϑp is kept at or above its floor `ϑ_F` (the head's and the
+    /// parameter's offset is `ϑ_F`), where the filter's rows would raise it anyway, so that its
+    /// gradient never vanishes there.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new_for(
+        case: &CaseStudy,
+        mut config: ModelConfig,
+        theta_mode: ThetaMode,
+        initial_theta_p: f64,
+        solver: Solver,
+        loss_scale: [f64; 2],
+        dtype: DType,
+        seed: u64,
+        safety: Safety,
+    ) -> Result<Self> {
         let device = Device::Cpu;
+        let theta_min = match &safety.feasibility {
+            Some(f) => THETA_P_MIN.max(f.certificate.theta_floor),
+            None => THETA_P_MIN,
+        };
+        let initial_theta_p = initial_theta_p.max(theta_min);
         if config.kind == Kind::Dcbf {
             config.theta_p = match theta_mode {
                 ThetaMode::Head => ThetaP::Head {
-                    min: THETA_P_MIN as f32,
+                    min: theta_min as f32,
                 },
                 ThetaMode::Param | ThetaMode::Fixed => ThetaP::Fixed {
                     value: initial_theta_p as f32,
@@ -157,7 +199,7 @@ impl TrainModel {
                 .collect();
             let theta = if theta_mode == ThetaMode::Param {
                 let _ = vb.get_with_hints((1, 1), "theta_p.raw", candle_nn::Init::Const(0.0))?;
-                let raw = inv_softplus((initial_theta_p - THETA_P_MIN).max(1e-3));
+                let raw = inv_softplus((initial_theta_p - theta_min).max(1e-3));
                 let t = Tensor::from_vec(vec![raw], (1, 1), &device)?.to_dtype(dtype)?;
                 extra_vars.set_one("theta_p.raw", &t)?;
                 Some(var_of(&extra_vars, "theta_p.raw")?)
@@ -188,7 +230,8 @@ impl TrainModel {
             theta_raw,
             base_gains,
             system: SystemOp::new(case.bicycle())?,
-            barrier: BarrierOp::new(case.clone()),
+            barrier: BarrierOp::with_safety(case.clone(), safety),
+            theta_min,
             solver,
             dt: case.dt,
             loss_weight,
@@ -232,7 +275,7 @@ impl TrainModel {
     fn theta_param(&self) -> Result<Option<Tensor>> {
         match &self.theta_raw {
             Some(r) => Ok(Some(
-                (super::policy_net::softplus(r.as_tensor())? + THETA_P_MIN)?,
+                (super::policy_net::softplus(r.as_tensor())? + self.theta_min)?,
             )),
             None => Ok(None),
         }
@@ -277,6 +320,9 @@ impl TrainModel {
         if let Some(t) = theta {
             c.theta_p = ThetaP::Fixed { value: t as f32 };
         }
+        if c.kind == Kind::Dcbf {
+            c.barrier = Some(self.barrier.safety.barrier.name().to_string());
+        }
         Ok(c)
     }
 
@@ -288,6 +334,52 @@ impl TrainModel {
     /// The policy network.
     pub fn net(&self) -> &PolicyNet {
         &self.net
+    }
+
+    /// The barrier mode and feasibility layer trained with.
+    pub fn safety(&self) -> &Safety {
+        &self.barrier.safety
+    }
+
+    /// The backup law of each sample for a period starting at `(x, u)` among `obstacle`
+    /// `[B, 3]`: the library's best by certificate (as [`dcbf_core::feasibility::Feasibility::certify`]
+    /// chooses at a start), `−1` without a feasibility layer. A discrete choice, constant over
+    /// the period (no gradient).
+    fn laws(&self, x: &Tensor, u: &Tensor, obstacle: &Tensor) -> Result<Tensor> {
+        let b = x.dims2()?.0;
+        let Some(cfg) = &self.barrier.safety.feasibility else {
+            return Tensor::full(-1.0, (b, 1), &Device::Cpu)?.to_dtype(self.dtype);
+        };
+        let case = &self.barrier.case;
+        let (xs, us, os) = (
+            x.to_dtype(DType::F64)?.to_vec2::<f64>()?,
+            u.to_dtype(DType::F64)?.to_vec2::<f64>()?,
+            obstacle.to_dtype(DType::F64)?.to_vec2::<f64>()?,
+        );
+        let gains = match &self.gains_var {
+            Some(g) => {
+                let v = g
+                    .as_tensor()
+                    .to_dtype(DType::F64)?
+                    .flatten_all()?
+                    .to_vec1::<f64>()?;
+                LawGains { p1: v[0], p2: v[1] }
+            }
+            None => LawGains {
+                p1: case.p[0],
+                p2: case.p[1],
+            },
+        };
+        let mut out = Vec::with_capacity(b);
+        for i in 0..b {
+            let o = case.obstacle(os[i][0], os[i][1], os[i][2]);
+            let items = self.barrier.safety.barrier.items(case, &[o]);
+            let f = Feasibility::new(cfg.clone(), items, case.wheelbase, case.bounds());
+            let xa = [xs[i][0], xs[i][1], xs[i][2], xs[i][3]];
+            let v = f.certify(&xa, &[us[i][0], us[i][1]], 0.0, gains);
+            out.push(v.best as f64);
+        }
+        Tensor::from_vec(out, (b, 1), &Device::Cpu)?.to_dtype(self.dtype)
     }
 
     /// Integrates one period from the data's state and the current control `u` `[B, 2]`;
@@ -310,6 +402,11 @@ impl TrainModel {
         };
         let obstacle = input.obstacle.to_dtype(self.dtype)?;
         let dtype = self.dtype;
+        let laws = if gains.is_some() {
+            self.laws(&input.x, u, &input.obstacle)?
+        } else {
+            Tensor::full(-1.0, (b, 1), &Device::Cpu)?.to_dtype(dtype)?
+        };
         let mut rhs = |tau: f64, s: &Tensor| -> Result<Tensor> {
             let x = s.narrow(1, 0, 4)?;
             let u = s.narrow(1, 4, 2)?;
@@ -325,7 +422,7 @@ impl TrainModel {
                         (None, None) => candle_core::bail!("dCBF model without a ϑp"),
                     };
                     let t = Tensor::full(tau, (b, 1), &Device::Cpu)?.to_dtype(dtype)?;
-                    let problem = Tensor::cat(&[&x, &u, g, &theta, &obstacle, &t], 1)?;
+                    let problem = Tensor::cat(&[&x, &u, g, &theta, &obstacle, &t, &laws], 1)?;
                     self.barrier.apply(&y, &problem)?
                 }
             };
@@ -551,6 +648,41 @@ mod tests {
                     "{active} of {solved}: the test must exercise the QP"
                 );
             }
+        }
+    }
+
+    /// The whole sequence loss with the footprint's corner rows and the feasibility rows in the
+    /// QP (the backup law chosen per period at its start): the same check.
+    #[test]
+    fn dcbf_sequence_gradient_with_footprint_and_feasibility_rows() {
+        use dcbf_core::hocbf::BarrierMode;
+        for barrier in [BarrierMode::Disk, BarrierMode::Footprint] {
+            let solver = Solver::Rk4 { substeps: 1 };
+            let mut config = ModelConfig::default_shape(Kind::Dcbf);
+            config.input_mean = vec![15.0; 104];
+            config.input_std = vec![8.0; 104];
+            config.output_scale = Some(vec![3.0, 40.0]);
+            let safety = Safety {
+                barrier,
+                ..Safety::default()
+            };
+            let m = TrainModel::new_for(
+                &CaseStudy::default(),
+                config,
+                ThetaMode::Head,
+                1.5,
+                solver,
+                [0.1, 1.0],
+                DType::F64,
+                11,
+                safety,
+            )
+            .unwrap();
+            let b = batch(4, 3, true, 5);
+            let picks = ["l0.weight", "l4.bias", "theta_head.weight", "gains"];
+            let (active, solved) = check(&m, &b, &picks);
+            eprintln!("{barrier:?}: dCBF rows active in {active} of {solved} solves");
+            assert!(active > 0, "the test must exercise the QP");
         }
     }
 
