@@ -362,6 +362,9 @@ fn boundary_starts_stay_safe_and_feasible_under_stress() {
     assert_eq!(episodes, 24);
 }
 
+/// A certificate row `(a, c)`.
+type Row = ([f64; 2], f64);
+
 /// The second derivatives that training chains through: every row's `∂a/∂w`, `∂c/∂w` for
 /// `w = (x, u, p1, p2)` against central differences of the row itself, the minimum re-found at
 /// each perturbed point (so an interior minimiser's own motion is in the comparison).
@@ -382,7 +385,7 @@ fn row_gradients_for_training_match_finite_differences() {
             };
             for spec in default_library() {
                 let law = spec.resolve(&LawTuning::default(), &bounds, x[3], u, &[o]);
-                let at = |w: &[f64; 8]| -> (Vec<Vec<Found>>, Vec<([f64; 2], f64)>) {
+                let at = |w: &[f64; 8]| -> (Vec<Vec<Found>>, Vec<Row>) {
                     let cert = Certificate {
                         gains: Gains { p1: w[6], p2: w[7] },
                         ..certificate(&items, law)
