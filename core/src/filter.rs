@@ -5,11 +5,12 @@
 //!
 //! The dCBF rows come from a [`RowSource`], the QP from [`crate::qp`]. Infeasible problems are
 //! answered with the relaxed solution (minimum slack on the dCBF rows, control bounds kept) and a
-//! status that says so.
+//! status that says so; with the feasibility layer, the relaxed answer drops the certificate's
+//! rows first and keeps the dCBF rows exactly when they alone are feasible.
 
 use crate::feasibility::{Feasibility, Gains};
 use crate::hocbf::{check_vec, DcbfRow, HocbfError, HocbfParams, RowSource};
-use crate::qp::{DenseQp, QpError, QpProblem, QpSolution, QpSolver, RowKind};
+use crate::qp::{DenseQp, QpError, QpProblem, QpSolution, QpSolver, QpStatus, RowKind};
 use thiserror::Error;
 
 /// Why the filter could not produce a control rate.
@@ -132,6 +133,7 @@ pub struct DcbfFilter<R> {
     /// The feasibility rows of the last call.
     pub feasibility_rows: usize,
     row_params: HocbfParams,
+    fallback: QpSolution,
 }
 
 impl<R: RowSource> DcbfFilter<R> {
@@ -153,6 +155,7 @@ impl<R: RowSource> DcbfFilter<R> {
             feasibility: None,
             feasibility_rows: 0,
             row_params: HocbfParams::new(Vec::new(), 1.0),
+            fallback: QpSolution::default(),
         }
     }
 
@@ -245,6 +248,36 @@ impl<R: RowSource> DcbfFilter<R> {
             kinds: &self.kinds,
         };
         self.qp.solve(&problem, &mut self.solution)?;
+        if self.feasibility_rows > 0 && self.solution.status != QpStatus::Solved {
+            self.fall_back(y)?;
+        }
+        Ok(())
+    }
+
+    /// After a relaxed solve with feasibility rows: the control rate from the dCBF and bound
+    /// rows alone, so that outside the certified set (a start the layer could not certify, an
+    /// obstacle dropped onto the car) the barriers are kept as long as they can be rather than
+    /// loosened together with a certificate that no longer holds. The status stays
+    /// [`QpStatus::Relaxed`] with the full problem's slack (the guarantee is lost either way);
+    /// the feasibility rows are reported inactive.
+    fn fall_back(&mut self, y: &[f64]) -> Result<(), FilterError> {
+        let nu = self.rows.nu();
+        let kept = self.kinds.len() - self.feasibility_rows;
+        let problem = QpProblem {
+            weights: &self.weights,
+            y,
+            g: &self.g[..kept * nu],
+            h: &self.h[..kept],
+            kinds: &self.kinds[..kept],
+        };
+        self.qp.solve(&problem, &mut self.fallback)?;
+        let full = &mut self.solution;
+        full.yhat.copy_from_slice(&self.fallback.yhat);
+        full.lambda.fill(0.0);
+        full.lambda[..kept].copy_from_slice(&self.fallback.lambda);
+        full.active.fill(false);
+        full.active[..kept].copy_from_slice(&self.fallback.active);
+        full.iterations += self.fallback.iterations;
         Ok(())
     }
 }

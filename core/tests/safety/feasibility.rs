@@ -249,6 +249,57 @@ fn a_certified_state_has_a_feasible_certificate() {
     assert!(v.score < 0.0, "{v:?}");
 }
 
+/// Outside the certified set the filter keeps the barriers as long as it can: where the
+/// certificate's rows make the QP infeasible but the dCBF and bound rows alone are not, the
+/// status says relaxed and `ŷ` satisfies every dCBF and bound row exactly (not loosened with
+/// the certificate), with the feasibility rows reported inactive.
+#[wasm_bindgen_test(unsupported = test)]
+fn an_uncertified_state_keeps_the_barrier_rows() {
+    use dcbf_core::safety::Safety;
+    let cs = CaseStudy::default();
+    let o = Obstacle::new(0.0, 0.0, 10.0);
+    let mut filter = cs.safety_filter(&Safety::default(), &[o]);
+    let mut plain = cs.safety_filter(
+        &Safety {
+            feasibility: None,
+            ..Safety::default()
+        },
+        &[o],
+    );
+    // Level with the disk's centre (12 m below the vehicle), closing at 12 m/s 20 m behind it:
+    // too late for any backup law, yet this instant's rate can still satisfy the barrier's own
+    // row.
+    for (px, py, v) in [
+        (-37.0, -20.0, 22.0),
+        (-35.5, -17.0, 22.0),
+        (-35.5, -15.0, 22.0),
+    ] {
+        let (x, u) = ([px, py, 0.0, v], [0.0, 0.0]);
+        filter.begin_period(&x, &u, 0.0).unwrap();
+        let y = [0.0, 5.0];
+        filter.filter(&x, &u, 0.0, &y).unwrap();
+        assert_ne!(filter.solution.status, QpStatus::Solved, "{x:?}");
+        plain.filter(&x, &u, 0.0, &y).unwrap();
+        assert_eq!(plain.solution.status, QpStatus::Solved, "{x:?}");
+        let yhat = &filter.solution.yhat;
+        for (k, row) in filter.last_rows.iter().enumerate() {
+            let lhs = row.a[0] * yhat[0] + row.a[1] * yhat[1] + row.c;
+            assert!(lhs >= -1e-9 * (1.0 + row.c.abs()), "row {k}: {lhs}");
+        }
+        for (k, (a, b)) in yhat.iter().zip(&plain.solution.yhat).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                "control {k}: {a} vs {b}"
+            );
+        }
+        let nb = filter.last_rows.len() + 4;
+        assert!(filter.feasibility_rows > 0);
+        assert!(filter.solution.active[nb..].iter().all(|a| !a));
+        assert!(filter.solution.lambda[nb..].iter().all(|&l| l == 0.0));
+        assert_eq!(filter.solution.active.len(), nb + filter.feasibility_rows);
+    }
+}
+
 /// A start on the boundary of the start set: from an accepted start, move the ego along
 /// `(dpx, dv)` (toward the vehicle, faster) and bisect between the last accepted and the first
 /// rejected point.
