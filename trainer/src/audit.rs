@@ -1,21 +1,45 @@
-//! `trainer audit`: the closed-loop safety audit of the filter alone.
+//! `trainer audit`: the closed-loop safety audit of the filter alone (the safety filter of the
+//! chosen barrier mode and feasibility layer, on seeded starts of the default sampler's box kept
+//! inside the guarantee's start set). Fails, unless `--allow-violations` (or `--no-filter`, whose
+//! violations are the point), when a sample falls below −1e-3 m², a QP is relaxed, a control
+//! leaves its bounds, or — in footprint mode — the true rectangles touch.
 
+use crate::files::{check_output_dir, prepare_output_dir, write_atomic};
+use crate::SafetyArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use dcbf_core::barrier::{Barrier, DiskBarrier};
 use dcbf_core::closed_loop::{run_episode, EpisodeError, EpisodeGrid, EpisodeSummary};
-use dcbf_core::filter::DcbfFilter;
-use dcbf_core::hocbf::BicycleDisk;
+use dcbf_core::geometry::{rects_overlap, Rect};
+use dcbf_core::hocbf::{BarrierMode, ItemBarrier};
 use dcbf_core::integrator::{Dopri5Options, Integrator, Method};
+use dcbf_core::obstacle::Obstacle;
 use dcbf_core::prelude::CaseStudy;
-use dcbf_core::reference::{AdversarialReference, RandomReference, Reference, ZeroReference};
+use dcbf_core::real::Real;
+use dcbf_core::reference::{
+    AdversarialReference, RandomReference, Reference, SaturatingReference, ZeroReference,
+};
 use dcbf_core::sampler::StartSampler;
+use serde::Serialize;
+use std::cell::Cell;
+use std::fmt::Write as _;
 use std::io::Write;
+use std::path::PathBuf;
+
+/// A sample below this counts as a breach of `b ≥ 0`, m².
+const TOLERANCE: f64 = -1e-3;
+/// A control this far outside its bounds counts as a bound violation.
+const BOUND_TOLERANCE: f64 = 1e-9;
 
 /// The built-in references.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ReferenceKind {
     /// Full authority toward the obstacle.
     Adversarial,
+    /// Full steering to the left and full throttle.
+    SaturateLeft,
+    /// Full steering to the right and full throttle.
+    SaturateRight,
     /// Seeded uniform noise, held over each period.
     Random,
     /// Hold the controls.
@@ -41,7 +65,7 @@ pub struct AuditArgs {
     /// What produces the reference `y`.
     #[arg(long, value_enum, default_value = "adversarial")]
     pub reference: ReferenceKind,
-    /// Number of seeded starts (the default sampler, preconditions enforced).
+    /// Number of seeded starts (the default sampler's box, kept inside the start set).
     #[arg(long, default_value_t = 200)]
     pub count: usize,
     /// Seed of the starts (and of the random reference).
@@ -68,6 +92,18 @@ pub struct AuditArgs {
     /// Run the plain neural ODE `u̇ = y` instead of the filter (to see what the filter prevents).
     #[arg(long)]
     pub no_filter: bool,
+    /// The barrier mode and the feasibility layer (of the filter and of the start set).
+    #[command(flatten)]
+    pub safety: SafetyArgs,
+    /// Report breaches of the guarantee without failing.
+    #[arg(long)]
+    pub allow_violations: bool,
+    /// A folder to write audit.md and audit.json (the figures and the settings).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write into an `--out` folder that already holds data.
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl SolverKind {
@@ -99,18 +135,86 @@ impl AuditArgs {
     }
 }
 
-/// What the audit found over all episodes (`worst_min_b` starts at +∞).
-#[derive(Debug)]
+/// The audit's view of a sample: `b` of the barrier mode's items (what `run_episode` minimises),
+/// and on the side the paper's disk and whether the true rectangles touch.
+struct Audited<'a> {
+    items: Vec<ItemBarrier>,
+    disks: Vec<DiskBarrier>,
+    obstacles: Vec<Obstacle>,
+    ego: (f64, f64),
+    min_disk: &'a Cell<f64>,
+    contact: &'a Cell<bool>,
+}
+
+impl Barrier for Audited<'_> {
+    fn b<S: Real>(&self, x: &[S], t: &S) -> S {
+        let xv: [f64; 4] = std::array::from_fn(|k| x[k].value());
+        let tv = t.value();
+        let disk = self
+            .disks
+            .iter()
+            .map(|d| d.b(&xv, &tv))
+            .fold(f64::INFINITY, f64::min);
+        self.min_disk.set(self.min_disk.get().min(disk));
+        if !self.contact.get() {
+            let ego = Rect {
+                cx: xv[0],
+                cy: xv[1],
+                heading: xv[2],
+                length: self.ego.0,
+                width: self.ego.1,
+            };
+            let touch = self.obstacles.iter().any(|o| {
+                let (cx, cy) = o.centre_at(tv);
+                let r = Rect {
+                    cx,
+                    cy,
+                    heading: 0.0,
+                    length: o.length,
+                    width: o.width,
+                };
+                rects_overlap(&ego, &r)
+            });
+            self.contact.set(touch);
+        }
+        let mut best: Option<S> = None;
+        for item in &self.items {
+            let v = item.b(x, t);
+            if best.as_ref().is_none_or(|b| v.value() < b.value()) {
+                best = Some(v);
+            }
+        }
+        best.unwrap_or_else(|| S::cst(f64::INFINITY))
+    }
+}
+
+/// What the audit found over all episodes (the minima start at +∞).
+#[derive(Debug, Serialize)]
 struct Totals {
     episodes: usize,
-    worst_min_b: f64,
+    /// Smallest `b` of the paper's disk over every sample, m².
+    min_b: f64,
+    /// Smallest `b_q` of the barrier mode's items (= `min_b` for the disk), m².
+    min_b_items: f64,
+    /// Mean over the episodes of their smallest `b` (the paper's "Conser."), m².
+    mean_min_b: f64,
+    #[serde(skip)]
     sum_min_b: f64,
-    below_tolerance: usize,
+    /// Episodes with a sample below −1e-3 m² (disk or items).
+    episodes_below: usize,
     relaxed_evals: usize,
     relaxed_episodes: usize,
     max_slack: f64,
+    /// Episodes whose controls left their bounds by more than 1e-9.
+    bound_violations: usize,
     max_bound_violation: f64,
+    /// Episodes in which the true rectangles touched.
+    contacts: usize,
+    /// Control periods that began with no backup law certifying the state.
+    uncertified_periods: usize,
     rhs_evals: usize,
+    rhs_evals_per_period: f64,
+    /// Episodes of the plain neural ODE that diverged (`tan δ` → ∞).
     diverged: usize,
 }
 
@@ -118,35 +222,77 @@ impl Totals {
     fn new() -> Self {
         Self {
             episodes: 0,
-            worst_min_b: f64::INFINITY,
+            min_b: f64::INFINITY,
+            min_b_items: f64::INFINITY,
+            mean_min_b: f64::NAN,
             sum_min_b: 0.0,
-            below_tolerance: 0,
+            episodes_below: 0,
             relaxed_evals: 0,
             relaxed_episodes: 0,
             max_slack: 0.0,
+            bound_violations: 0,
             max_bound_violation: 0.0,
+            contacts: 0,
+            uncertified_periods: 0,
             rhs_evals: 0,
+            rhs_evals_per_period: f64::NAN,
             diverged: 0,
         }
     }
 
-    fn add(&mut self, s: &EpisodeSummary) {
+    /// One episode: `s` over the items, `min_disk` of the paper's disk.
+    fn add(&mut self, s: &EpisodeSummary, min_disk: f64, contact: bool, uncertified: usize) {
         self.episodes += 1;
-        self.worst_min_b = self.worst_min_b.min(s.min_b);
-        self.sum_min_b += s.min_b;
-        self.below_tolerance += usize::from(s.min_b < -1e-3);
+        self.min_b = self.min_b.min(min_disk);
+        self.min_b_items = self.min_b_items.min(s.min_b);
+        self.sum_min_b += min_disk;
+        self.episodes_below += usize::from(min_disk.min(s.min_b) < TOLERANCE);
         self.relaxed_evals += s.relaxed_evals;
         self.relaxed_episodes += usize::from(s.relaxed_evals > 0);
         self.max_slack = self.max_slack.max(s.max_slack);
+        self.bound_violations += usize::from(s.max_bound_violation > BOUND_TOLERANCE);
         self.max_bound_violation = self.max_bound_violation.max(s.max_bound_violation);
+        self.contacts += usize::from(contact);
+        self.uncertified_periods += uncertified;
         self.rhs_evals += s.stats.rhs_evals;
+    }
+
+    /// What breaches the guarantee (contacts only when the rows cover the car's body).
+    fn breaches(&self, footprint: bool) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.episodes_below > 0 {
+            out.push(format!(
+                "{} episodes below -1e-3 m² (min b {:.3e}, items {:.3e})",
+                self.episodes_below, self.min_b, self.min_b_items
+            ));
+        }
+        if self.relaxed_episodes > 0 {
+            out.push(format!(
+                "{} relaxed episodes ({} evaluations, max slack {:.3e})",
+                self.relaxed_episodes, self.relaxed_evals, self.max_slack
+            ));
+        }
+        if self.bound_violations > 0 {
+            out.push(format!(
+                "{} bound violations (largest {:.1e})",
+                self.bound_violations, self.max_bound_violation
+            ));
+        }
+        if footprint && self.contacts > 0 {
+            out.push(format!("{} contacts", self.contacts));
+        }
+        out
     }
 }
 
-/// Runs the audit and prints its report.
+/// Runs the audit, prints its report and fails on a breach of the guarantee (unless
+/// `--allow-violations` or `--no-filter`).
 pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.count == 0 {
         bail!("--count must be at least 1");
+    }
+    if let Some(dir) = &args.out {
+        check_output_dir(dir, args.force)?;
     }
     let cs = CaseStudy {
         theta_p: args.theta_p,
@@ -154,8 +300,14 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         ..CaseStudy::default()
     };
     cs.validate()?;
+    let safety = args.safety.safety();
+    let footprint = safety.barrier == BarrierMode::Footprint;
     let mut integrator = Integrator::new(args.method()?).context("integrator options")?;
-    let starts = StartSampler::default().sample_many(&cs, args.seed, args.count);
+    let sampler = StartSampler {
+        safety: safety.clone(),
+        ..StartSampler::default()
+    };
+    let starts = sampler.sample_many(&cs, args.seed, args.count);
     if starts.len() < args.count {
         bail!("the sampler found only {} safe starts", starts.len());
     }
@@ -168,67 +320,187 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let bounds = cs.bounds();
     let mut totals = Totals::new();
     for (i, start) in starts.iter().enumerate() {
-        let disk = cs.disk(start.obstacle);
-        let mut filter = DcbfFilter::new(
-            BicycleDisk::new(cs.bicycle(), vec![disk]),
-            bounds.clone(),
-            cs.params(),
-        );
+        let obstacles = [start.obstacle];
+        let mut filter = cs.safety_filter(&safety, &obstacles);
         let mut reference: Box<dyn Reference> = match args.reference {
             ReferenceKind::Adversarial => Box::new(AdversarialReference::new(
                 start.obstacle,
                 [cs.delta_max, cs.accel_max],
             )),
+            ReferenceKind::SaturateLeft => {
+                Box::new(SaturatingReference::new(1.0, [cs.delta_max, cs.accel_max]))
+            }
+            ReferenceKind::SaturateRight => {
+                Box::new(SaturatingReference::new(-1.0, [cs.delta_max, cs.accel_max]))
+            }
             ReferenceKind::Random => Box::new(RandomReference::new(
                 args.seed.wrapping_add(i as u64),
                 vec![2.0, 10.0],
             )),
             ReferenceKind::Zero => Box::new(ZeroReference),
         };
+        let (min_disk, contact) = (Cell::new(f64::INFINITY), Cell::new(false));
+        let audited = Audited {
+            items: safety
+                .barrier
+                .items(&cs, &obstacles)
+                .into_iter()
+                .map(ItemBarrier)
+                .collect(),
+            disks: obstacles.iter().map(|&o| cs.disk(o)).collect(),
+            obstacles: obstacles.to_vec(),
+            ego: (cs.ego_length, cs.ego_width),
+            min_disk: &min_disk,
+            contact: &contact,
+        };
         let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
         let result = run_episode(
             &cs.bicycle(),
             (!args.no_filter).then_some(&mut filter),
             &mut reference,
-            &[disk],
+            std::slice::from_ref(&audited),
             &bounds,
             &z0,
             grid,
             &mut integrator,
         );
         match result {
-            Ok(summary) => totals.add(&summary),
+            Ok(summary) => {
+                let uncertified = filter
+                    .feasibility
+                    .as_ref()
+                    .map_or(0, |f| f.uncertified_periods);
+                totals.add(&summary, min_disk.get(), contact.get(), uncertified);
+            }
             // Without the filter nothing bounds the steering angle: the plain neural ODE can
             // drive tan δ to infinity, and that is a finding, not a failure of the audit.
             Err(EpisodeError::Integrate(_)) if args.no_filter => totals.diverged += 1,
             Err(e) => return Err(e).with_context(|| format!("episode {i}")),
         }
     }
-    let t = &totals;
+    let t = &mut totals;
+    t.mean_min_b = t.sum_min_b / t.episodes.max(1) as f64;
+    t.rhs_evals_per_period = t.rhs_evals as f64 / (t.episodes.max(1) * cs.periods) as f64;
+    let feasibility = if safety.feasibility.is_some() {
+        "on"
+    } else {
+        "off"
+    };
+    let controller = if args.no_filter { "node" } else { "dcbf" };
+    let solver = match args.solver {
+        SolverKind::Dopri5 => format!(" rtol={} atol={}", args.rtol, args.atol),
+        _ => format!(" substeps={}", args.substeps),
+    };
+    let mut report = String::new();
     writeln!(
-        out,
-        "controller={} reference={:?} solver={:?}{} episodes={}",
-        if args.no_filter { "node" } else { "dcbf" },
+        report,
+        "controller={controller} barrier={} feasibility={feasibility} reference={:?} solver={:?}{solver} episodes={}",
+        safety.barrier.name(),
         args.reference,
         args.solver,
-        match args.solver {
-            SolverKind::Dopri5 => format!(" rtol={} atol={}", args.rtol, args.atol),
-            _ => format!(" substeps={}", args.substeps),
-        },
         t.episodes
     )?;
     writeln!(
-        out,
-        "min_b={:.6e} mean_min_b={:.4} episodes_below_-1e-3={} diverged={} relaxed_evals={} relaxed_episodes={} max_slack={:.3e} max_bound_violation={:.3e} rhs_evals_per_period={:.1}",
-        t.worst_min_b,
-        t.sum_min_b / t.episodes.max(1) as f64,
-        t.below_tolerance,
+        report,
+        "min_b={:.6e} min_b_items={:.6e} mean_min_b={:.4} episodes_below_-1e-3={} diverged={} relaxed_evals={} relaxed_episodes={} max_slack={:.3e} bound_violations={} max_bound_violation={:.3e} contacts={} uncertified_periods={} rhs_evals_per_period={:.1}",
+        t.min_b,
+        t.min_b_items,
+        t.mean_min_b,
+        t.episodes_below,
         t.diverged,
         t.relaxed_evals,
         t.relaxed_episodes,
         t.max_slack,
+        t.bound_violations,
         t.max_bound_violation,
-        t.rhs_evals as f64 / (t.episodes.max(1) * cs.periods) as f64
+        t.contacts,
+        t.uncertified_periods,
+        t.rhs_evals_per_period
     )?;
+    // The plain neural ODE has no guarantee to breach: its violations are what it shows.
+    let breaches = if args.no_filter {
+        Vec::new()
+    } else {
+        t.breaches(footprint)
+    };
+    if !breaches.is_empty() {
+        writeln!(
+            report,
+            "FAILED: {}{}",
+            breaches.join("; "),
+            if args.allow_violations {
+                " (--allow-violations: reported only)"
+            } else {
+                ""
+            }
+        )?;
+    }
+    out.write_all(report.as_bytes())?;
+    if let Some(dir) = &args.out {
+        let settings = serde_json::json!({
+            "controller": controller,
+            "barrier": safety.barrier.name(),
+            "feasibility": feasibility,
+            "reference": format!("{:?}", args.reference),
+            "solver": format!("{:?}", args.solver),
+            "rtol": args.rtol,
+            "atol": args.atol,
+            "substeps": args.substeps,
+            "count": args.count,
+            "seed": args.seed,
+            "periods": args.periods,
+            "theta_p": args.theta_p,
+            "allow_violations": args.allow_violations,
+            "tolerance_m2": TOLERANCE,
+            "bound_tolerance": BOUND_TOLERANCE,
+            "version": env!("CARGO_PKG_VERSION"),
+        });
+        let json = serde_json::json!({
+            "settings": settings,
+            "passed": breaches.is_empty(),
+            "breaches": breaches,
+            "totals": &*t,
+        });
+        let mut md = String::new();
+        writeln!(
+            md,
+            "## trainer audit: {controller}, barrier {}, feasibility {feasibility}, reference {:?}, {:?}{solver}, seed {}\n",
+            safety.barrier.name(),
+            args.reference,
+            args.solver,
+            args.seed
+        )?;
+        writeln!(md, "| episodes | min b (m²) | min b items (m²) | mean min b (m²) | episodes below −1e-3 | relaxed episodes (evals) | max slack | bound violations (largest) | contacts | uncertified periods | diverged | RHS evals / period |")?;
+        writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+        writeln!(
+            md,
+            "| {} | {:.3e} | {:.3e} | {:.4} | {} | {} ({}) | {:.2e} | {} ({:.1e}) | {} | {} | {} | {:.1} |\n",
+            t.episodes,
+            t.min_b,
+            t.min_b_items,
+            t.mean_min_b,
+            t.episodes_below,
+            t.relaxed_episodes,
+            t.relaxed_evals,
+            t.max_slack,
+            t.bound_violations,
+            t.max_bound_violation,
+            t.contacts,
+            t.uncertified_periods,
+            t.diverged,
+            t.rhs_evals_per_period
+        )?;
+        writeln!(md, "```\n{}```", report)?;
+        prepare_output_dir(dir, args.force)?;
+        let json = serde_json::to_string_pretty(&json).context("encoding audit.json")?;
+        write_atomic(&dir.join("audit.json"), json.as_bytes())?;
+        write_atomic(&dir.join("audit.md"), md.as_bytes())?;
+    }
+    if !breaches.is_empty() && !args.allow_violations {
+        bail!(
+            "audit: the guarantee was breached: {} (--allow-violations only reports)",
+            breaches.join("; ")
+        );
+    }
     Ok(())
 }
