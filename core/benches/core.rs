@@ -163,11 +163,16 @@ fn period(c: &mut Criterion) {
 /// One control period of the synthesized model with the paper's network (104, 128, 256, 64, 16,
 /// 2) and random weights: the LiDAR cast (40 % noise), the MLP at every right-hand-side
 /// evaluation (the LiDAR block of its first layer cached for the period), and, for the dCBF, the
-/// dCBF row and the QP inside the integrator.
+/// rows and the QP inside the integrator. The dCBF runs in three safety settings, measured in the
+/// same run: the paper's QP (`paper`: the disk's row and the bound rows), with the feasibility
+/// layer (`disk_feasible`) and with the footprint's rows and the feasibility layer
+/// (`footprint_feasible`).
 fn model_period(c: &mut Criterion) {
     use criterion::BatchSize;
+    use dcbf_core::hocbf::BarrierMode;
     use dcbf_core::lidar::LidarConfig;
     use dcbf_core::policy::{Kind, ModelConfig, Policy};
+    use dcbf_core::safety::Safety;
     use dcbf_core::sampler::StartSampler;
     use dcbf_core::scenario::Scenario;
     use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
@@ -175,35 +180,38 @@ fn model_period(c: &mut Criterion) {
     let cs = CaseStudy::default();
     let start = StartSampler::default().sample_many(&cs, 17, 1).remove(0);
     let scenario = Scenario::new(start, 17);
-    let mut group = c.benchmark_group("model_period_0.1s");
-    for (name, controller, method) in [
-        (
-            "dcbf_rk4_1_step",
-            Controller::Dcbf,
-            Method::Rk4 { substeps: 1 },
-        ),
-        (
-            "dcbf_dopri5",
-            Controller::Dcbf,
-            Method::Dopri5(Dopri5Options::default()),
-        ),
-        (
-            "dcbf_safe_fixed_abm_10",
-            Controller::Dcbf,
-            Method::SAFE_FIXED,
-        ),
-        (
-            "node_rk4_1_step",
-            Controller::NeuralOde,
-            Method::Rk4 { substeps: 1 },
-        ),
-        (
-            "node_dopri5",
-            Controller::NeuralOde,
-            Method::Dopri5(Dopri5Options::default()),
-        ),
+    let paper = Safety {
+        feasibility: None,
+        ..Safety::default()
+    };
+    let footprint = Safety {
+        barrier: BarrierMode::Footprint,
+        ..Safety::default()
+    };
+    let mut cases = Vec::new();
+    for (method_name, method) in [
+        ("rk4_1_step", Method::Rk4 { substeps: 1 }),
+        ("dopri5", Method::Dopri5(Dopri5Options::default())),
+        ("safe_fixed_abm_10", Method::SAFE_FIXED),
     ] {
-        let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 0).unwrap();
+        for (safety_name, safety) in [
+            ("paper", &paper),
+            ("disk_feasible", &Safety::default()),
+            ("footprint_feasible", &footprint),
+        ] {
+            let name = format!("dcbf_{method_name}_{safety_name}");
+            cases.push((name, Controller::Dcbf, method, safety.clone()));
+        }
+    }
+    for (name, method) in [
+        ("node_rk4_1_step", Method::Rk4 { substeps: 1 }),
+        ("node_dopri5", Method::Dopri5(Dopri5Options::default())),
+    ] {
+        cases.push((name.into(), Controller::NeuralOde, method, paper.clone()));
+    }
+    let mut group = c.benchmark_group("model_period_0.1s");
+    let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 0).unwrap();
+    for (name, controller, method, safety) in cases {
         let cfg = SimConfig {
             case: cs.clone(),
             lidar: LidarConfig {
@@ -212,7 +220,7 @@ fn model_period(c: &mut Criterion) {
             },
             method,
             controller,
-            safety: Default::default(),
+            safety,
         };
         // After one period the next observation is pending, so `advance` includes the cast.
         let setup = || {
@@ -221,7 +229,7 @@ fn model_period(c: &mut Criterion) {
             sim.step().unwrap();
             sim
         };
-        group.bench_function(name, |b| {
+        group.bench_function(&name, |b| {
             b.iter_batched_ref(setup, |s| s.advance().unwrap(), BatchSize::SmallInput)
         });
     }
