@@ -39,12 +39,14 @@ pub struct Synthesized<'a, Sys, R, Ref> {
     filter: Option<&'a mut DcbfFilter<R>>,
     reference: &'a mut Ref,
     y: Vec<f64>,
-    /// Right-hand-side evaluations whose QP had to be relaxed.
+    /// Right-hand-side evaluations whose QP had to be relaxed, trial states of rejected steps
+    /// included (the integrator's [`Stats::inadmissible`] counts the accepted steps among them).
     pub relaxed_evals: usize,
     /// Largest slack of those relaxations.
     pub max_slack: f64,
     /// The first filter error, if any (the state derivative is then NaN and the integrator stops).
     pub error: Option<(f64, FilterError)>,
+    relaxed_since: bool,
 }
 
 impl<'a, Sys: ControlSystem, R: RowSource, Ref: Reference> Synthesized<'a, Sys, R, Ref> {
@@ -63,6 +65,7 @@ impl<'a, Sys: ControlSystem, R: RowSource, Ref: Reference> Synthesized<'a, Sys, 
             relaxed_evals: 0,
             max_slack: 0.0,
             error: None,
+            relaxed_since: false,
         }
     }
 }
@@ -102,6 +105,7 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
                 du.copy_from_slice(&f.solution.yhat);
                 if let QpStatus::Relaxed { slack } = f.solution.status {
                     self.relaxed_evals += 1;
+                    self.relaxed_since = true;
                     self.max_slack = self.max_slack.max(slack);
                 }
             }
@@ -112,6 +116,12 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
                 dz.fill(f64::NAN);
             }
         }
+    }
+
+    /// A relaxed QP is inadmissible: the adaptive integrator retries such a step shorter, so
+    /// that trial states off the solution do not carry a relaxed rate into it.
+    fn take_admissible(&mut self) -> bool {
+        !std::mem::take(&mut self.relaxed_since)
     }
 }
 

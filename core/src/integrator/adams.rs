@@ -45,6 +45,7 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     let mut stats = Stats::default();
     let h = (t1 - t0) / substeps as f64;
     eval(rhs, &mut stats, t0, y, &mut hist[slot(0)])?;
+    rhs.take_admissible();
     for i in 0..substeps {
         let last = i + 1 == substeps;
         let t = t0 + i as f64 * h;
@@ -79,6 +80,9 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
         let f_end_needed = !last || sampler.needs_between(t_new);
         if f_end_needed {
             eval(rhs, &mut stats, t_new, y_new, f_new)?;
+        }
+        if !rhs.take_admissible() {
+            stats.inadmissible += 1;
         }
         let f_start = &hist[slot(i)];
         sampler.emit_step(t, t_new, y_new, y_out, sample, |theta, out| {

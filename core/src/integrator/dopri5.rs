@@ -38,6 +38,7 @@ fn scaled(x: f64, sk: f64) -> f64 {
 pub struct Dopri5Control {
     options: Dopri5Options,
     h_max: f64,
+    span: f64,
     t1: f64,
     t: f64,
     h: f64,
@@ -72,6 +73,7 @@ impl Dopri5Control {
         Self {
             options: *options,
             h_max,
+            span: t1 - t0,
             t1,
             t: t0,
             h,
@@ -180,6 +182,20 @@ impl Dopri5Control {
         )
     }
 
+    /// Rejects the step just tried because a stage was inadmissible (see
+    /// [`crate::integrator::OdeRhs::take_admissible`]) and shrinks it by `fac_min`; `false`, with
+    /// nothing changed, when the shorter step would fall below `1e-4` of the span or `h_min`
+    /// (the step is then judged by its error alone).
+    pub fn retry_shorter(&mut self) -> bool {
+        let h_new = self.h * self.options.fac_min;
+        if h_new < self.options.h_min.max(1e-4 * self.span) {
+            return false;
+        }
+        self.after_reject = true;
+        self.h = h_new;
+        true
+    }
+
     /// Accepts the step just tried if `err ≤ 1` and chooses the next step size with the PI
     /// controller, or rejects it and shrinks the step.
     pub fn decide(&mut self, err: f64) -> Result<StepDecision, IntegrateError> {
@@ -281,21 +297,34 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     let mut stats = Stats::default();
     let mut control = Dopri5Control::new(options, t0, t1);
     eval(rhs, &mut stats, t0, y, f0)?;
+    // Steps with an inadmissible stage are retried shorter only from an admissible start: where
+    // the solution itself has left the admissible set, shorter steps cannot help.
+    let mut start_admissible = rhs.take_admissible();
     if control.needs_initial_step() {
         let h0 = control.initial_probe(y, f0);
         for i in 0..n {
             ytmp[i] = y[i] + h0 * f0[i];
         }
         eval(rhs, &mut stats, t0 + h0, ytmp, f_new)?;
+        rhs.take_admissible();
         control.set_initial_step(h0, y, f0, f_new);
     }
     loop {
         let (t, h) = control.next_step()?;
         rk_step(&tab, rhs, &mut stats, t, h, y, f0, k, ytmp, y_new)?;
+        let admissible = rhs.take_admissible();
+        if !admissible && start_admissible && control.retry_shorter() {
+            stats.rejected += 1;
+            continue;
+        }
         let err = control.error_norm(h, y, y_new, f0, k);
         match control.decide(err)? {
             StepDecision::Accept { t: t_new, last } => {
                 stats.accepted += 1;
+                if !admissible {
+                    stats.inadmissible += 1;
+                }
+                start_admissible = admissible;
                 if sampler.needs_between(t_new) {
                     dense_coefficients(h, y, y_new, f0, k, dense);
                 }

@@ -46,6 +46,7 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     let mut stats = Stats::default();
     let h = (t1 - t0) / substeps as f64;
     eval(rhs, &mut stats, t0, y, f0)?;
+    rhs.take_admissible();
     for i in 0..substeps {
         let last = i + 1 == substeps;
         let t = t0 + i as f64 * h;
@@ -57,6 +58,9 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
             interpolation == Interpolation::Hermite && sampler.needs_between(t_new);
         if !last || hermite_needed {
             eval(rhs, &mut stats, t_new, y_new, f_new)?;
+        }
+        if !rhs.take_admissible() {
+            stats.inadmissible += 1;
         }
         match interpolation {
             Interpolation::Hermite => {

@@ -11,4 +11,17 @@ pub trait OdeRhs {
 
     /// Writes `f(t, y)` into `dydt`.
     fn rhs(&mut self, t: f64, y: &[f64], dydt: &mut [f64]);
+
+    /// Whether every evaluation since the last call was *admissible*, and forgets them. A
+    /// right-hand side whose formula holds only on part of the state space (the closed loop's
+    /// QP, which is exact only while it is feasible) says so here. The adaptive integrator asks
+    /// after the stages of each step and, from an admissible start, retries a step with an
+    /// inadmissible stage shorter (its stages then stay nearer the solution), down to `1e-4` of
+    /// the span, where the step is judged by its error alone; fixed-step integrators only
+    /// count. Accepted steps with an
+    /// inadmissible evaluation are [`crate::integrator::Stats::inadmissible`]. Default: always
+    /// admissible.
+    fn take_admissible(&mut self) -> bool {
+        true
+    }
 }

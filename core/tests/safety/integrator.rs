@@ -342,7 +342,7 @@ fn stats_count_every_rhs_call() {
     );
     assert_eq!(
         format!("{s}"),
-        "40 rhs evaluations, 10 accepted steps, 0 rejected steps"
+        "40 rhs evaluations, 10 accepted steps (0 with an inadmissible evaluation), 0 rejected steps"
     );
 }
 
@@ -864,4 +864,65 @@ fn tableaus_are_consistent() {
     assert!((b4.iter().zip(dp.c).map(|(b, c)| b * c).sum::<f64>() - 0.5).abs() < 1e-14);
     // Dense output: the d weights sum to zero (θ-polynomial vanishes at both ends).
     assert!(dp.d.unwrap().iter().sum::<f64>().abs() < 1e-12);
+}
+
+/// `y' = −50 y` whose evaluations are admissible only at `y ≥ −1e-6` (the solution stays
+/// positive; a stage that overshoots below zero is a trial state off the solution). `tracked`
+/// says whether the integrator is told.
+struct Overshoot {
+    tracked: bool,
+    admissible: bool,
+    overshoots: usize,
+}
+
+impl OdeRhs for Overshoot {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) {
+        if y[0] < -1e-6 {
+            self.admissible = false;
+            self.overshoots += 1;
+        }
+        dydt[0] = -50.0 * y[0];
+    }
+    fn take_admissible(&mut self) -> bool {
+        !self.tracked || std::mem::replace(&mut self.admissible, true)
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn steps_with_inadmissible_stages_are_retried_shorter_or_counted() {
+    let loose = Method::Dopri5(Dopri5Options {
+        rtol: 1e-2,
+        atol: 1e-2,
+        ..Dopri5Options::default()
+    });
+    let mut run_on = |method: Method, tracked: bool| {
+        let mut rhs = Overshoot {
+            tracked,
+            admissible: true,
+            overshoots: 0,
+        };
+        let (y, stats) = run(method, &mut rhs, 0.0, 1.0, &[1.0]);
+        (y[0], stats, rhs.overshoots)
+    };
+    // Untold, the loose adaptive steps overshoot in their stages.
+    let (_, blind, overshoots) = run_on(loose, false);
+    assert!(
+        overshoots > 0,
+        "the test needs overshooting stages: {blind}"
+    );
+    assert_eq!(blind.inadmissible, 0);
+    // Told, every step with an overshooting stage is retried shorter, so none is accepted, and
+    // the answer keeps the tolerance.
+    let (y, told, _) = run_on(loose, true);
+    assert_eq!(told.inadmissible, 0, "{told}");
+    assert!(told.rejected > blind.rejected, "{told} vs {blind}");
+    assert!((y - (-50.0f64).exp()).abs() < 1e-2, "{y}");
+    // A fixed-step method cannot retry: it counts the steps. RK4 with h = 0.05 (hλ = 2.5, inside
+    // its stability region) has overshooting stages in its first steps.
+    let (_, fixed, overshoots) = run_on(Method::Rk4 { substeps: 20 }, true);
+    assert!(overshoots > 0 && fixed.inadmissible > 0, "{fixed}");
+    assert!(fixed.inadmissible <= fixed.accepted);
 }
