@@ -5,8 +5,8 @@
 //!
 //! The dCBF rows come from a [`RowSource`], the QP from [`crate::qp`]. Infeasible problems are
 //! answered with the relaxed solution (minimum slack on the dCBF rows, control bounds kept) and a
-//! status that says so; with the feasibility layer, the relaxed answer drops the certificate's
-//! rows first and keeps the dCBF rows exactly when they alone are feasible.
+//! status that says so; with the feasibility layer, the relaxed answer keeps the dCBF rows exact
+//! when they and the bound rows are feasible, and loosens the certificate's rows alone.
 
 use crate::feasibility::{Feasibility, Gains};
 use crate::hocbf::{check_vec, DcbfRow, HocbfError, HocbfParams, RowSource};
@@ -254,30 +254,32 @@ impl<R: RowSource> DcbfFilter<R> {
         Ok(())
     }
 
-    /// After a relaxed solve with feasibility rows: the control rate from the dCBF and bound
-    /// rows alone, so that outside the certified set (a start the layer could not certify, an
-    /// obstacle dropped onto the car) the barriers are kept as long as they can be rather than
-    /// loosened together with a certificate that no longer holds. The status stays
-    /// [`QpStatus::Relaxed`] with the full problem's slack (the guarantee is lost either way);
-    /// the feasibility rows are reported inactive.
+    /// After a relaxed solve with feasibility rows: the dCBF and bound rows made hard and the
+    /// certificate's rows alone loosened, by their least common slack, when the dCBF and bound
+    /// rows are feasible on their own. Outside the certified set (a start the layer could not
+    /// certify, an obstacle dropped onto the car) the barriers are then kept as long as they can
+    /// be, while the certificate's rows still pull back toward the set; a common slack would
+    /// loosen the barriers together with a certificate that no longer holds. The status stays
+    /// [`QpStatus::Relaxed`], with the slack of the answer given.
     fn fall_back(&mut self, y: &[f64]) -> Result<(), FilterError> {
-        let nu = self.rows.nu();
-        let kept = self.kinds.len() - self.feasibility_rows;
+        let nb = self.rows.n_rows();
+        self.kinds[..nb].fill(RowKind::Hard);
         let problem = QpProblem {
             weights: &self.weights,
             y,
-            g: &self.g[..kept * nu],
-            h: &self.h[..kept],
-            kinds: &self.kinds[..kept],
+            g: &self.g,
+            h: &self.h,
+            kinds: &self.kinds,
         };
-        self.qp.solve(&problem, &mut self.fallback)?;
-        let full = &mut self.solution;
-        full.yhat.copy_from_slice(&self.fallback.yhat);
-        full.lambda.fill(0.0);
-        full.lambda[..kept].copy_from_slice(&self.fallback.lambda);
-        full.active.fill(false);
-        full.active[..kept].copy_from_slice(&self.fallback.active);
-        full.iterations += self.fallback.iterations;
+        match self.qp.solve(&problem, &mut self.fallback) {
+            Ok(()) => {
+                std::mem::swap(&mut self.solution, &mut self.fallback);
+                self.solution.iterations += self.fallback.iterations;
+            }
+            // The barriers and the bounds conflict: the common slack's answer stands.
+            Err(QpError::HardRowsInfeasible { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
         Ok(())
     }
 }

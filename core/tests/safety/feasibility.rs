@@ -251,8 +251,9 @@ fn a_certified_state_has_a_feasible_certificate() {
 
 /// Outside the certified set the filter keeps the barriers as long as it can: where the
 /// certificate's rows make the QP infeasible but the dCBF and bound rows alone are not, the
-/// status says relaxed and `ŷ` satisfies every dCBF and bound row exactly (not loosened with
-/// the certificate), with the feasibility rows reported inactive.
+/// status says relaxed, `ŷ` satisfies every dCBF and bound row exactly (not loosened with the
+/// certificate), and among such answers it violates the certificate's rows least: no more than
+/// the plain filter's answer does.
 #[wasm_bindgen_test(unsupported = test)]
 fn an_uncertified_state_keeps_the_barrier_rows() {
     use dcbf_core::safety::Safety;
@@ -281,22 +282,37 @@ fn an_uncertified_state_keeps_the_barrier_rows() {
         assert_ne!(filter.solution.status, QpStatus::Solved, "{x:?}");
         plain.filter(&x, &u, 0.0, &y).unwrap();
         assert_eq!(plain.solution.status, QpStatus::Solved, "{x:?}");
-        let yhat = &filter.solution.yhat;
+        let yhat = filter.solution.yhat.clone();
         for (k, row) in filter.last_rows.iter().enumerate() {
             let lhs = row.a[0] * yhat[0] + row.a[1] * yhat[1] + row.c;
             assert!(lhs >= -1e-9 * (1.0 + row.c.abs()), "row {k}: {lhs}");
         }
-        for (k, (a, b)) in yhat.iter().zip(&plain.solution.yhat).enumerate() {
-            assert!(
-                (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
-                "control {k}: {a} vs {b}"
-            );
+        let bounds = cs.bounds();
+        let (mut g, mut h) = (Vec::new(), Vec::new());
+        bounds.append_rows(&u, &mut g, &mut h);
+        let xdot = [v, 0.0, 0.0, u[1]];
+        let f = filter.feasibility.as_mut().unwrap();
+        let nb = h.len();
+        let gains = Gains {
+            p1: cs.p[0],
+            p2: cs.p[1],
+        };
+        let n = f.append_rows(&x, &u, &xdot, 0.0, gains, &mut g, &mut h);
+        assert!(n > 0 && n == filter.feasibility_rows);
+        let violation = |r: usize, yh: &[f64]| {
+            let (gi, hi) = (&g[2 * r..2 * r + 2], h[r]);
+            (gi[0] * yh[0] + gi[1] * yh[1] - hi) / gi[0].hypot(gi[1])
+        };
+        for r in 0..nb {
+            assert!(violation(r, &yhat) <= 1e-9, "bound row {r}");
         }
-        let nb = filter.last_rows.len() + 4;
-        assert!(filter.feasibility_rows > 0);
-        assert!(filter.solution.active[nb..].iter().all(|a| !a));
-        assert!(filter.solution.lambda[nb..].iter().all(|&l| l == 0.0));
-        assert_eq!(filter.solution.active.len(), nb + filter.feasibility_rows);
+        let worst = |yh: &[f64]| {
+            (nb..nb + n)
+                .map(|r| violation(r, yh))
+                .fold(f64::MIN, f64::max)
+        };
+        let (ours, theirs) = (worst(&yhat), worst(&plain.solution.yhat));
+        assert!(ours > 0.0 && ours <= theirs + 1e-9, "{ours} vs {theirs}");
     }
 }
 
