@@ -96,7 +96,7 @@ pub fn default_library() -> Vec<BackupSpec> {
 pub struct LawTuning {
     /// `c_δ` as a fraction of its largest in-box value `k · min(δ_hi − δ_s, δ_s − δ_lo)` (0.9).
     pub steer_rate: f64,
-    /// The steering band `w_δ`, rad (0.02).
+    /// The steering band `w_δ`, rad (0.1).
     pub steer_band: f64,
     /// `a_b` as a fraction of the enforced acceleration bound (0.98).
     pub accel: f64,
@@ -110,7 +110,7 @@ impl Default for LawTuning {
     fn default() -> Self {
         Self {
             steer_rate: 0.9,
-            steer_band: 0.02,
+            steer_band: 0.1,
             accel: 0.98,
             speed_band: 1.0,
             lag: 0.95,
@@ -202,6 +202,12 @@ impl BackupSpec {
             Steer::Hold => u[0],
         }
         .clamp(dlo + inner, dhi - inner);
+        // Holding an angle near a bound leaves the bound row no room (`δ̇ = 0 = k (δ_hi − δ)` at
+        // the bound; an integrator's trial state a hair past it makes the row infeasible for the
+        // law): there the law steers back into the inner box instead. Within one period `δ`
+        // cannot cross from the inner box to the bound (the bound row lets it approach only as
+        // `e^{−k t}`), so a law that holds keeps room `≥ 0.9 k · inner` for its whole period.
+        let hold_steer = self.steer == Steer::Hold && delta_s == u[0];
         let k = bounds.gain;
         let steer_rate = tuning.steer_rate * k * (dhi - delta_s).min(delta_s - dlo);
         let accel = tuning.accel * ahi.min(-alo);
@@ -214,7 +220,7 @@ impl BackupSpec {
             Speed::Keep => v + u[1] / lag,
         };
         BackupLaw {
-            hold_steer: self.steer == Steer::Hold,
+            hold_steer,
             keep_speed: self.speed == Speed::Keep,
             delta_s,
             steer_rate,

@@ -149,6 +149,9 @@ struct Segment {
 /// Minima whose value is below this fraction of `S_q` are refined to the exact minimiser.
 const REFINE_BELOW: f64 = 0.25;
 
+/// The largest change of heading between two grid nodes, rad.
+const MAX_TURN: f64 = 0.3;
+
 impl<'a> Certificate<'a> {
     /// `g_q` at a rollout point at `τ` (time `t_abs = t + τ`).
     #[allow(clippy::too_many_arguments)]
@@ -374,34 +377,44 @@ impl<'a> Certificate<'a> {
     ) {
         let tau_h = r.horizon(self.tuning.residual);
         let segments = self.segments(r, tau_h);
-        // The grid: every segment's ends and points 0.1 s apart near now, wider later; each node
-        // knows its segment (a kink's node closes one segment and opens the next).
+        // The grid: every segment's ends and points 0.1 s apart near now, wider later, and never
+        // more than `MAX_TURN` of heading apart (the items' rows oscillate with the heading, with
+        // amplitudes of up to 10² S when the car spins at speed: a coarser grid aliases their
+        // troughs); each node knows its segment (a kink's node closes one segment and opens the
+        // next).
         let mut taus: Vec<(f64, usize)> = Vec::with_capacity(64);
+        let mut points: Vec<RolloutPoint<f64>> = Vec::with_capacity(64);
+        let mut node = |tau: f64, k: usize| {
+            let p = r.at(&tau);
+            let turn = (p.x[3] * p.trig.tan_delta / self.wheelbase).abs();
+            taus.push((tau, k));
+            points.push(p);
+            (0.1 + 0.12 * tau).min(1.5).min(MAX_TURN / turn)
+        };
         for (k, seg) in segments.iter().enumerate() {
             let mut tau = seg.lo;
-            taus.push((tau, k));
+            let mut step = node(tau, k);
             // Right after a kink the laws' fast exponentials act (the steering band's decays in
             // a few hundredths of a second): finer there.
             for dt in [0.005, 0.02, 0.05] {
-                if seg.lo + dt < seg.hi.min(seg.lo + 0.1) {
-                    taus.push((seg.lo + dt, k));
+                if seg.lo + dt < seg.hi.min(seg.lo + 0.1).min(seg.lo + step) {
+                    node(seg.lo + dt, k);
                 }
             }
             loop {
-                tau += (0.1 + 0.12 * tau).min(1.5);
+                tau += step;
                 if tau >= seg.hi {
                     break;
                 }
-                taus.push((tau, k));
+                step = node(tau, k);
             }
         }
         if let Some(last) = segments.last() {
-            taus.push((last.hi, segments.len() - 1));
+            node(last.hi, segments.len() - 1);
         }
-        if taus.is_empty() {
-            taus.push((0.0, 0));
+        if segments.is_empty() {
+            node(0.0, 0);
         }
-        let points: Vec<RolloutPoint<f64>> = taus.iter().map(|&(tau, _)| r.at(&tau)).collect();
         for (item, out) in items.iter().zip(outs.iter_mut()) {
             out.clear();
             let vals: Vec<f64> = taus
@@ -470,6 +483,12 @@ impl<'a> Certificate<'a> {
                             }
                         } else {
                             (t1, f1)
+                        };
+                        // The step found a deeper trough than the grid saw: refine it too.
+                        let (tm, value) = if value < refine_below * scale {
+                            self.brent(r, item, t, (t0, t2), (tm, value))
+                        } else {
+                            (tm, value)
                         };
                         Found {
                             candidate: Candidate::Interior(tm),

@@ -107,6 +107,8 @@ pub struct Feasibility {
     /// Periods that started with no law certifying the state to within the rows' tolerance
     /// (`h ≥ −η S` for every item; the rows then only push back).
     pub uncertified_periods: usize,
+    /// The lowest score of the law in force at a period's start so far (`+∞` before the first).
+    pub lowest_score: f64,
 }
 
 impl Feasibility {
@@ -126,6 +128,7 @@ impl Feasibility {
             found: Vec::new(),
             rows: Vec::new(),
             uncertified_periods: 0,
+            lowest_score: f64::INFINITY,
         }
     }
 
@@ -224,6 +227,7 @@ impl Feasibility {
             if (cur.score >= keep && cur.law.transient_free()) || paused {
                 let mut cur = cur.clone();
                 cur.pause = cur.pause.saturating_sub(1);
+                self.lowest_score = self.lowest_score.min(cur.score);
                 self.selected = Some(cur);
                 return;
             }
@@ -252,6 +256,7 @@ impl Feasibility {
         }
         if let Some(b) = best.as_mut() {
             // The rows keep the certificate above −η (see `CertificateTuning::tolerance`).
+            self.lowest_score = self.lowest_score.min(b.score);
             if b.score < -self.config.certificate.tolerance {
                 self.uncertified_periods += 1;
             }

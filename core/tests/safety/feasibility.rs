@@ -72,9 +72,17 @@ fn rollouts_solve_the_closed_loop_ode() {
                     v * c.u[0].tan() / cs.wheelbase,
                     c.u[1],
                 ];
+                // After the steering end the path is the circle of the target angle while the
+                // angle itself is within 1e-6 rad of it: the heading's rate may differ by
+                // `v (tan δ − tan δ_s) / l`.
+                let residual = if tau > *r.t_steer_end() {
+                    2e-6 * v / cs.wheelbase
+                } else {
+                    0.0
+                };
                 for i in 0..4 {
                     assert!(
-                        (d(i) - want[i]).abs() < 1e-5 * (1.0 + want[i].abs()),
+                        (d(i) - want[i]).abs() < 1e-5 * (1.0 + want[i].abs()) + residual,
                         "{} τ={tau} x[{i}]: {} vs {}",
                         spec.name,
                         d(i),
