@@ -211,7 +211,7 @@ const SLOTS: [(SoakReference, f64); 7] = [
 pub enum SoakIntegrator {
     /// Adaptive Dormand–Prince 5(4), default options.
     Dopri5,
-    /// `Method::SAFE_FIXED`: Adams–Bashforth–Moulton, 10 sub-steps per period.
+    /// `Method::SAFE_FIXED`: Adams–Bashforth–Moulton, 20 sub-steps per period.
     Abm,
 }
 
@@ -221,7 +221,7 @@ impl SoakIntegrator {
     fn name(self) -> &'static str {
         match self {
             Self::Dopri5 => "dopri5",
-            Self::Abm => "abm x10",
+            Self::Abm => "abm x20",
         }
     }
 

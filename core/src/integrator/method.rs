@@ -8,11 +8,15 @@ use super::options::Dopri5Options;
 ///
 /// Discretisation is part of the safety guarantee, which holds in continuous
 /// time. Under an adversarial reference, one RK4 step per 0.1 s period (the
-/// paper's fixed-step setting) lets the filtered bicycle dip to `b ≈ −0.8 m²`;
-/// [`Method::SAFE_FIXED`] (10 sub-steps of 0.01 s) keeps `b ≥ −1e-3 m²` at
-/// 2.5× the cost of one RK4 step per period (26 evaluations instead of 4, and
-/// 40 for RK4 with 10 sub-steps). `trainer audit --solver rk4 --substeps N`
-/// measures the trade-off for any `N`.
+/// paper's fixed-step setting) lets the filtered bicycle dip to `b ≈ −0.8 m²`.
+/// [`Method::SAFE_FIXED`] (20 sub-steps of 5 ms) is the fixed-step mode that
+/// keeps the guarantee's margins: with the paper's QP 10 sub-steps already keep
+/// `b ≥ −1e-3 m²`, but the feasibility layer's certificate is stiffer (its rows
+/// follow the backup law's fast steering transient), and at 10 sub-steps the
+/// integration error carried it below the rows' floor often enough that a QP
+/// relaxed in 15 of the soak's 10,080 fixed-step episodes (both barrier modes;
+/// 7 at 20 sub-steps, all in footprint mode). `trainer audit --solver abm
+/// --substeps N` measures the trade-off for any `N`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Method {
     /// Adaptive Dormand–Prince 5(4) with dense output (HNW I, §II.4–II.6).
@@ -44,10 +48,10 @@ pub enum Method {
 }
 
 impl Method {
-    /// The fixed-step mode that keeps the case study's filtered bicycle within
-    /// `b ≥ −1e-3 m²`: 4th-order Adams–Bashforth–Moulton with 10 sub-steps per
-    /// 0.1 s period.
-    pub const SAFE_FIXED: Method = Method::AdamsBashforthMoulton { substeps: 10 };
+    /// The fixed-step mode for the case study's guarantee with the feasibility
+    /// layer: 4th-order Adams–Bashforth–Moulton with 20 sub-steps per 0.1 s
+    /// period.
+    pub const SAFE_FIXED: Method = Method::AdamsBashforthMoulton { substeps: 20 };
 
     /// Checks the options of the method.
     pub fn validate(&self) -> Result<(), IntegrateError> {

@@ -82,8 +82,8 @@ fn seeded_episode_is_bit_identical_across_targets() {
     }
     let (a, b) = (hash(&sim), hash(&with_policy));
     eprintln!("golden hashes: {a:#018x} {b:#018x}");
-    assert_eq!(a, 0xa4bd_dd3f_1fc8_26c1, "random-reference episode");
-    assert_eq!(b, 0x36ff_a988_f41f_f7a9, "policy episode");
+    assert_eq!(a, 0xa701_334b_fc8f_e3a4, "random-reference episode");
+    assert_eq!(b, 0xc115_d813_75d8_b766, "policy episode");
 }
 
 #[wasm_bindgen_test(unsupported = test)]
