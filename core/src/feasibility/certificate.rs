@@ -149,6 +149,10 @@ struct Segment {
 /// Minima whose value is below this fraction of `S_q` are refined to the exact minimiser.
 const REFINE_BELOW: f64 = 0.25;
 
+/// Where, as a fraction of the first grid step, `g` is probed to tell a minimum at now from one
+/// just after it.
+const NOW_PROBE: f64 = 1e-3;
+
 /// The largest change of heading between two grid nodes, rad.
 const MAX_TURN: f64 = 0.3;
 
@@ -415,6 +419,9 @@ impl<'a> Certificate<'a> {
         if segments.is_empty() {
             node(0.0, 0);
         }
+        // A point just after now, where `g` is probed when the grid finds a minimum at now (once,
+        // for all items).
+        let mut probe: Option<(f64, RolloutPoint<f64>)> = None;
         for (item, out) in items.iter().zip(outs.iter_mut()) {
             out.clear();
             let vals: Vec<f64> = taus
@@ -446,18 +453,39 @@ impl<'a> Certificate<'a> {
                         None
                     }
                 });
-                let found = match boundary {
+                // The grid cannot tell a minimum at now from one between now and the next node (a
+                // fast transient can put it a few milliseconds ahead), and their rows differ: now's
+                // is held at `τ = 0`, so it follows `g`'s slope there, which the law itself breaks
+                // when `g` falls. Where it falls, the minimum lies inside `(0, τ_1)`.
+                let falls_after_now = (j == 0 && n > 1 && boundary == Some(Boundary::Now))
+                    .then(|| {
+                        let (tp, p) = probe.get_or_insert_with(|| {
+                            let tau = NOW_PROBE * taus[1].0;
+                            (tau, r.at(&tau))
+                        });
+                        (*tp, self.g_at(item, p, &(t + *tp), tp, false))
+                    })
+                    .filter(|&(_, gp)| gp < vals[0]);
+                let found = match (boundary, falls_after_now) {
                     _ if segments.is_empty() => Found {
                         candidate: Candidate::At(Boundary::Now),
                         tau,
                         value: vals[j],
                     },
-                    Some(b) => Found {
+                    (_, Some(start)) => {
+                        let (tm, value) = self.brent(r, item, t, (0.0, taus[1].0), start);
+                        Found {
+                            candidate: Candidate::Interior(tm),
+                            tau: tm,
+                            value,
+                        }
+                    }
+                    (Some(b), None) => Found {
                         candidate: Candidate::At(b),
                         tau,
                         value: vals[j],
                     },
-                    None if vals[j] < refine_below * scale => {
+                    (None, _) if vals[j] < refine_below * scale => {
                         let (tm, value) =
                             self.brent(r, item, t, (taus[j - 1].0, taus[j + 1].0), (tau, vals[j]));
                         Found {
@@ -466,7 +494,7 @@ impl<'a> Certificate<'a> {
                             value,
                         }
                     }
-                    None => {
+                    (None, _) => {
                         // Far from zero one parabolic step is enough: the row's slope error is
                         // then small against its `α g`.
                         let (t0, t1, t2) = (taus[j - 1].0, tau, taus[j + 1].0);

@@ -557,3 +557,63 @@ fn row_gradients_for_training_match_finite_differences() {
     }
     assert!(checked > 500, "{checked}");
 }
+
+/// The certificate's infimum is no more than `g` anywhere just after now, where a fast transient
+/// (a car spinning at speed) can put a minimum between the grid's first two nodes: there the
+/// minimum must be found inside, not reported at now (whose row follows `g`'s slope at `τ = 0`,
+/// which the law itself breaks while `g` falls). Checked on a fine grid over the first 20 ms.
+#[wasm_bindgen_test(unsupported = test)]
+fn no_minimum_hides_between_now_and_the_first_node() {
+    let cs = CaseStudy::default();
+    let bounds = cs.bounds();
+    let mut rng = SimRng::new(21);
+    let (mut checked, mut inside) = (0, 0);
+    for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+        for _ in 0..1500 {
+            let (mut x, u, o) = random_state(&mut rng);
+            // Fast and turning hard: the regime of the random-weight networks' spins.
+            x[2] = rng.uniform(-3.2, 3.2);
+            x[3] = rng.uniform(30.0, 60.0);
+            let items = mode.items(&cs, &[o]);
+            for spec in default_library() {
+                let law = spec.resolve(&LawTuning::default(), &bounds, x[3], u, &[o]);
+                let cert = certificate(&items, law);
+                let r = cert.rollout(&x, &u);
+                let mut found = vec![Vec::new()];
+                for item in &items {
+                    cert.minima(&r, std::slice::from_ref(item), 0.0, &mut found);
+                    let h = infimum(&found[0]);
+                    let g = |tau: f64| {
+                        let at = Found {
+                            candidate: Candidate::Interior(tau),
+                            tau,
+                            value: f64::NAN,
+                        };
+                        cert.value_generic(&r, item, &0.0, &at)
+                    };
+                    let fine = (0..=200)
+                        .map(|k| g(1e-4 * k as f64))
+                        .fold(f64::INFINITY, f64::min);
+                    let scale = item_scale(item);
+                    // Minima far from zero are located to a few per cent of the scale only
+                    // (harmless there, see `certificates_grow_along_their_law`).
+                    if fine > 0.2 * scale {
+                        continue;
+                    }
+                    assert!(
+                        h <= fine + 1e-7 * scale,
+                        "{mode:?} {}: infimum {h} above g's {fine} in the first 20 ms ({x:?}, {u:?})",
+                        spec.name
+                    );
+                    inside += usize::from(fine < g(0.0) - 1e-9 * scale);
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 200, "{checked}");
+    assert!(
+        inside > 0,
+        "no state had a minimum just after now: the test proves nothing"
+    );
+}
