@@ -41,13 +41,21 @@ pub struct EpisodeMetrics {
     /// the guarantee's set, up to the integrator's error).
     #[serde(default)]
     pub uncertified_periods: usize,
+    /// The lowest certificate, `min_q h_q / S_q` of the backup law in force, at a period's start
+    /// (with the feasibility layer; `≥ −η = −0.01` up to the integrator's error).
+    #[serde(default)]
+    pub min_certificate: Option<f64>,
     /// When, s.
     pub min_b_time: f64,
     /// Whether the ego's and an obstacle's true rectangles overlapped at any sample.
     pub collided: bool,
     /// Samples at which the QP was relaxed.
     pub relaxed_samples: usize,
-    /// Right-hand-side evaluations with a relaxed QP.
+    /// Accepted integrator steps with a relaxed QP at one of their evaluations: with the
+    /// audited samples, the trajectory's relaxations.
+    #[serde(default)]
+    pub relaxed_steps: usize,
+    /// Right-hand-side evaluations with a relaxed QP, trial states of rejected steps included.
     pub relaxed_evals: usize,
     /// Largest slack seen.
     pub max_slack: f64,
@@ -82,7 +90,8 @@ pub struct SetMetrics {
     pub safety: f64,
     /// Episodes with a collision of the true rectangles.
     pub collisions: usize,
-    /// Episodes with at least one QP relaxation.
+    /// Episodes whose trajectory had a relaxed QP (at an audited sample or in an accepted
+    /// integrator step).
     pub relaxed_episodes: usize,
     /// Episodes whose controls left their bounds (by more than 1e-9).
     pub bound_violations: usize,
@@ -133,9 +142,11 @@ impl EpisodeMetrics {
             min_b: f64::INFINITY,
             min_b_items: f64::INFINITY,
             uncertified_periods: 0,
+            min_certificate: None,
             min_b_time: 0.0,
             collided: false,
             relaxed_samples: 0,
+            relaxed_steps: 0,
             relaxed_evals,
             max_slack: 0.0,
             max_bound_violation: 0.0,
@@ -195,7 +206,7 @@ impl SetMetrics {
             collisions: episodes.iter().filter(|e| e.collided).count(),
             relaxed_episodes: episodes
                 .iter()
-                .filter(|e| e.relaxed_evals > 0 || e.relaxed_samples > 0)
+                .filter(|e| e.relaxed_steps > 0 || e.relaxed_samples > 0)
                 .count(),
             bound_violations: episodes
                 .iter()
@@ -229,9 +240,11 @@ mod tests {
             min_b,
             min_b_items: min_b,
             uncertified_periods: 0,
+            min_certificate: None,
             min_b_time: 0.0,
             collided,
             relaxed_samples: 0,
+            relaxed_steps: 0,
             relaxed_evals: 0,
             max_slack: 0.0,
             max_bound_violation: 0.0,

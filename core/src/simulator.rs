@@ -508,11 +508,18 @@ impl Simulation {
             step_times,
         );
         m.fallbacks = self.fallbacks;
+        m.relaxed_steps = self.stats.inadmissible;
         m.uncertified_periods = self
             .filter
             .feasibility
             .as_ref()
             .map_or(0, |f| f.uncertified_periods);
+        m.min_certificate = self
+            .filter
+            .feasibility
+            .as_ref()
+            .map(|f| f.lowest_score)
+            .filter(|s| s.is_finite());
         m
     }
 

@@ -56,20 +56,3 @@ fn bad_flags_are_rejected() {
     let cli = Cli::try_parse_from(["trainer", "audit", "--theta-p=-1"]).unwrap();
     assert!(run(&cli, &mut Vec::new()).is_err());
 }
-
-#[test]
-fn the_quick_soak_finds_no_sample_below_the_tolerance() {
-    let cli = Cli::try_parse_from(["trainer", "soak", "--quick", "--seed", "1"]).unwrap();
-    let mut out = Vec::new();
-    run(&cli, &mut out).unwrap();
-    let table = String::from_utf8(out).unwrap();
-    let all = table
-        .lines()
-        .find(|l| l.starts_with("| **all**"))
-        .expect("a total row");
-    let cols: Vec<&str> = all.split('|').map(|c| c.trim().trim_matches('*')).collect();
-    assert_eq!(cols[5], "200", "{all}");
-    assert_eq!(cols[7], "0", "samples below -1e-3: {table}");
-    let min_b: f64 = cols[6].parse().unwrap();
-    assert!(min_b >= -1e-3, "{table}");
-}

@@ -70,11 +70,13 @@ fn quick_soak_passes(barrier: &str) {
         "samples_below",
         "relaxed_episodes",
         "relaxed_samples",
-        "relaxed_evals",
+        "relaxed_steps",
         "bound_violations",
     ] {
         assert_eq!(num(t, zero), 0.0, "{zero}: {md}");
     }
+    // Trial states of rejected adaptive steps may relax: counted and shown, not breaches.
+    assert!(t.get("relaxed_evals").is_some(), "{t}");
     assert!(num(t, "max_bound_violation") <= 1e-9, "{t}");
     if barrier == "footprint" {
         assert_eq!(num(t, "contacts"), 0.0, "{md}");
@@ -135,7 +137,7 @@ fn a_relaxed_qp_fails_the_soak_after_writing_it_and_allow_violations_only_report
     args.extend(RELAXING_CELL);
     args.extend(["--out", d]);
     let (r, md) = trainer(&args);
-    one_line_error(r, &["beside/saturate-left/1 vehicle/abm x10", "relaxed"]);
+    one_line_error(r, &["beside/saturate-left/1 vehicle/abm x20", "relaxed"]);
     assert!(md.contains("FAILED"), "{md}");
     let j = json(&dir.join("soak.json"));
     assert_eq!(j["passed"], false);
@@ -144,7 +146,7 @@ fn a_relaxed_qp_fails_the_soak_after_writing_it_and_allow_violations_only_report
     let v = j["violations"].as_array().unwrap();
     assert_eq!(v.len(), 1, "{md}");
     assert_eq!(v[0]["episode"], 0);
-    assert_eq!(v[0]["cell"], "beside/saturate-left/1 vehicle/abm x10");
+    assert_eq!(v[0]["cell"], "beside/saturate-left/1 vehicle/abm x20");
     assert!(v[0]["scenario"]["ego"]["px"].is_number(), "{}", v[0]);
     assert_eq!(fs::read_to_string(dir.join("soak.md")).unwrap(), md);
 
@@ -268,7 +270,7 @@ fn audit_fails_on_a_breach_after_writing_it_and_passes_in_both_modes() {
         );
         for zero in [
             "episodes_below",
-            "relaxed_evals",
+            "relaxed_steps",
             "bound_violations",
             "contacts",
         ] {

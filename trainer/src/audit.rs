@@ -202,7 +202,11 @@ struct Totals {
     sum_min_b: f64,
     /// Episodes with a sample below −1e-3 m² (disk or items).
     episodes_below: usize,
+    /// Relaxed evaluations, trial states of rejected steps included (not a breach).
     relaxed_evals: usize,
+    /// Accepted integrator steps with a relaxed QP: the trajectory's relaxations.
+    relaxed_steps: usize,
+    /// Episodes with a relaxed step.
     relaxed_episodes: usize,
     max_slack: f64,
     /// Episodes whose controls left their bounds by more than 1e-9.
@@ -228,6 +232,7 @@ impl Totals {
             sum_min_b: 0.0,
             episodes_below: 0,
             relaxed_evals: 0,
+            relaxed_steps: 0,
             relaxed_episodes: 0,
             max_slack: 0.0,
             bound_violations: 0,
@@ -248,7 +253,8 @@ impl Totals {
         self.sum_min_b += min_disk;
         self.episodes_below += usize::from(min_disk.min(s.min_b) < TOLERANCE);
         self.relaxed_evals += s.relaxed_evals;
-        self.relaxed_episodes += usize::from(s.relaxed_evals > 0);
+        self.relaxed_steps += s.stats.inadmissible;
+        self.relaxed_episodes += usize::from(s.stats.inadmissible > 0);
         self.max_slack = self.max_slack.max(s.max_slack);
         self.bound_violations += usize::from(s.max_bound_violation > BOUND_TOLERANCE);
         self.max_bound_violation = self.max_bound_violation.max(s.max_bound_violation);
@@ -268,8 +274,8 @@ impl Totals {
         }
         if self.relaxed_episodes > 0 {
             out.push(format!(
-                "{} relaxed episodes ({} evaluations, max slack {:.3e})",
-                self.relaxed_episodes, self.relaxed_evals, self.max_slack
+                "{} relaxed episodes ({} steps, max slack {:.3e})",
+                self.relaxed_episodes, self.relaxed_steps, self.max_slack
             ));
         }
         if self.bound_violations > 0 {
@@ -402,13 +408,14 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     writeln!(
         report,
-        "min_b={:.6e} min_b_items={:.6e} mean_min_b={:.4} episodes_below_-1e-3={} diverged={} relaxed_evals={} relaxed_episodes={} max_slack={:.3e} bound_violations={} max_bound_violation={:.3e} contacts={} uncertified_periods={} rhs_evals_per_period={:.1}",
+        "min_b={:.6e} min_b_items={:.6e} mean_min_b={:.4} episodes_below_-1e-3={} diverged={} relaxed_evals={} relaxed_steps={} relaxed_episodes={} max_slack={:.3e} bound_violations={} max_bound_violation={:.3e} contacts={} uncertified_periods={} rhs_evals_per_period={:.1}",
         t.min_b,
         t.min_b_items,
         t.mean_min_b,
         t.episodes_below,
         t.diverged,
         t.relaxed_evals,
+        t.relaxed_steps,
         t.relaxed_episodes,
         t.max_slack,
         t.bound_violations,
@@ -470,17 +477,18 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             args.solver,
             args.seed
         )?;
-        writeln!(md, "| episodes | min b (m²) | min b items (m²) | mean min b (m²) | episodes below −1e-3 | relaxed episodes (evals) | max slack | bound violations (largest) | contacts | uncertified periods | diverged | RHS evals / period |")?;
+        writeln!(md, "| episodes | min b (m²) | min b items (m²) | mean min b (m²) | episodes below −1e-3 | relaxed episodes (steps / trial evals) | max slack | bound violations (largest) | contacts | uncertified periods | diverged | RHS evals / period |")?;
         writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
         writeln!(
             md,
-            "| {} | {:.3e} | {:.3e} | {:.4} | {} | {} ({}) | {:.2e} | {} ({:.1e}) | {} | {} | {} | {:.1} |\n",
+            "| {} | {:.3e} | {:.3e} | {:.4} | {} | {} ({} / {}) | {:.2e} | {} ({:.1e}) | {} | {} | {} | {:.1} |\n",
             t.episodes,
             t.min_b,
             t.min_b_items,
             t.mean_min_b,
             t.episodes_below,
             t.relaxed_episodes,
+            t.relaxed_steps,
             t.relaxed_evals,
             t.max_slack,
             t.bound_violations,

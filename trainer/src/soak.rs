@@ -569,10 +569,15 @@ struct Figures {
     episodes_below: usize,
     relaxed_episodes: usize,
     relaxed_samples: usize,
+    /// Accepted integrator steps with a relaxed QP.
+    relaxed_steps: usize,
+    /// Relaxed evaluations, trial states of rejected steps included (not a breach).
     relaxed_evals: usize,
     max_slack: f64,
     uncertified_periods: usize,
     uncertified_episodes: usize,
+    /// The lowest certificate at a period's start, in units of the item's scale.
+    min_certificate: f64,
     bound_violations: usize,
     max_bound_violation: f64,
     /// Episodes in which the true rectangles touched.
@@ -595,10 +600,12 @@ impl Figures {
             episodes_below: 0,
             relaxed_episodes: 0,
             relaxed_samples: 0,
+            relaxed_steps: 0,
             relaxed_evals: 0,
             max_slack: 0.0,
             uncertified_periods: 0,
             uncertified_episodes: 0,
+            min_certificate: f64::INFINITY,
             bound_violations: 0,
             max_bound_violation: 0.0,
             contacts: 0,
@@ -615,10 +622,14 @@ impl Figures {
         self.episodes_below += usize::from(o.below > 0);
         self.relaxed_episodes += usize::from(relaxed(m));
         self.relaxed_samples += m.relaxed_samples;
+        self.relaxed_steps += m.relaxed_steps;
         self.relaxed_evals += m.relaxed_evals;
         self.max_slack = self.max_slack.max(m.max_slack);
         self.uncertified_periods += m.uncertified_periods;
         self.uncertified_episodes += usize::from(m.uncertified_periods > 0);
+        if let Some(c) = m.min_certificate {
+            self.min_certificate = self.min_certificate.min(c);
+        }
         self.bound_violations += usize::from(m.max_bound_violation > BOUND_TOLERANCE);
         self.max_bound_violation = self.max_bound_violation.max(m.max_bound_violation);
         self.contacts += usize::from(m.collided);
@@ -633,10 +644,12 @@ impl Figures {
         self.episodes_below += o.episodes_below;
         self.relaxed_episodes += o.relaxed_episodes;
         self.relaxed_samples += o.relaxed_samples;
+        self.relaxed_steps += o.relaxed_steps;
         self.relaxed_evals += o.relaxed_evals;
         self.max_slack = self.max_slack.max(o.max_slack);
         self.uncertified_periods += o.uncertified_periods;
         self.uncertified_episodes += o.uncertified_episodes;
+        self.min_certificate = self.min_certificate.min(o.min_certificate);
         self.bound_violations += o.bound_violations;
         self.max_bound_violation = self.max_bound_violation.max(o.max_bound_violation);
         self.contacts += o.contacts;
@@ -669,8 +682,8 @@ impl Figures {
         }
         if self.relaxed_episodes > 0 {
             out.push(format!(
-                "{} relaxed episodes ({} samples, {} evaluations)",
-                self.relaxed_episodes, self.relaxed_samples, self.relaxed_evals
+                "{} relaxed episodes ({} samples, {} steps)",
+                self.relaxed_episodes, self.relaxed_samples, self.relaxed_steps
             ));
         }
         if self.bound_violations > 0 {
@@ -695,7 +708,7 @@ impl Figures {
             "—".into()
         };
         format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             self.family,
             self.reference,
             noise,
@@ -711,9 +724,15 @@ impl Figures {
             b(self.samples_below.to_string()),
             b(format!(
                 "{} ({} / {})",
-                self.relaxed_episodes, self.relaxed_samples, self.relaxed_evals
+                self.relaxed_episodes, self.relaxed_samples, self.relaxed_steps
             )),
+            self.relaxed_evals,
             self.uncertified_periods,
+            if self.min_certificate.is_finite() {
+                format!("{:.4}", self.min_certificate)
+            } else {
+                "—".into()
+            },
             b(format!(
                 "{} ({:.1e})",
                 self.bound_violations, self.max_bound_violation
@@ -723,8 +742,10 @@ impl Figures {
     }
 }
 
+/// A relaxation on the trajectory: at an audited sample or in an accepted integrator step.
+/// Relaxed trial states of rejected steps are reported, not breaches.
 fn relaxed(m: &EpisodeMetrics) -> bool {
-    m.relaxed_samples > 0 || m.relaxed_evals > 0
+    m.relaxed_samples > 0 || m.relaxed_steps > 0
 }
 
 /// One episode that breached the guarantee, with what it takes to run it again.
@@ -740,6 +761,7 @@ struct Violation {
     min_b_items: f64,
     min_b_time: f64,
     relaxed_samples: usize,
+    relaxed_steps: usize,
     relaxed_evals: usize,
     max_bound_violation: f64,
     contact: bool,
@@ -755,8 +777,8 @@ fn episode_breaches(o: &Outcome, footprint: bool) -> Vec<String> {
     }
     if relaxed(m) {
         out.push(format!(
-            "relaxed ({} samples, {} evaluations)",
-            m.relaxed_samples, m.relaxed_evals
+            "relaxed ({} samples, {} steps)",
+            m.relaxed_samples, m.relaxed_steps
         ));
     }
     if m.max_bound_violation > BOUND_TOLERANCE {
@@ -878,6 +900,7 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 min_b_items: m.min_b_items,
                 min_b_time: m.min_b_time,
                 relaxed_samples: m.relaxed_samples,
+                relaxed_steps: m.relaxed_steps,
                 relaxed_evals: m.relaxed_evals,
                 max_bound_violation: m.max_bound_violation,
                 contact: m.collided,
@@ -910,8 +933,11 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         safety.barrier.name(),
         args.seed
     )?;
-    writeln!(md, "| start | reference | LiDAR noise | vehicles (with 2) | integrator | episodes | min b (m²) | min b items (m²) | samples below −1e-3 | relaxed episodes (samples / evals) | uncertified periods | bound violations (largest) | contacts |")?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(md, "| start | reference | LiDAR noise | vehicles (with 2) | integrator | episodes | min b (m²) | min b items (m²) | samples below −1e-3 | relaxed episodes (samples / steps) | relaxed trial evaluations | uncertified periods | lowest certificate | bound violations (largest) | contacts |")?;
+    writeln!(
+        md,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )?;
     for f in &figures {
         writeln!(md, "{}", f.row(false))?;
     }

@@ -1,5 +1,6 @@
 //! The native figure next to the page's in-browser step time: the mean time of one 0.1 s control
-//! period (LiDAR cast with 40 % noise, then the integration) over the whole first 10 s of the
+//! period (LiDAR cast with 40 % noise, then the integration; for the dCBF in the page's default
+//! barrier mode, the footprint with the feasibility layer) over the whole first 10 s of the
 //! seed-1 round with the shipped models, timed by the same `time_control_periods` the page's
 //! `dcbfDemo.benchmark()` calls (natively with a monotonic clock, in the browser with
 //! `performance.now()`). `cargo bench -p dcbf-web`.

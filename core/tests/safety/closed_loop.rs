@@ -250,7 +250,7 @@ fn fixed_step_needs_substeps_to_stay_safe() {
     let ten = audit(Kind::Adversarial, Method::Rk4 { substeps: 10 }, 200, 300);
     let abm = audit(Kind::Adversarial, Method::SAFE_FIXED, 200, 300);
     eprintln!(
-        "adversarial min b: rk4 x1 {:.3e}, rk4 x10 {:.3e}, abm x10 {:.3e}",
+        "adversarial min b: rk4 x1 {:.3e}, rk4 x10 {:.3e}, SAFE_FIXED {:.3e}",
         one.min_b, ten.min_b, abm.min_b
     );
     assert!(
@@ -259,6 +259,6 @@ fn fixed_step_needs_substeps_to_stay_safe() {
         one.min_b
     );
     assert!(ten.min_b >= TOLERANCE, "rk4 x10: {}", ten.min_b);
-    assert!(abm.min_b >= TOLERANCE, "abm x10: {}", abm.min_b);
+    assert!(abm.min_b >= TOLERANCE, "SAFE_FIXED: {}", abm.min_b);
     assert!(ten.max_violation <= 1e-9 && abm.max_violation <= 1e-9);
 }
