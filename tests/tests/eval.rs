@@ -50,6 +50,12 @@ fn reproduce_quick_runs_the_pipeline_and_its_table_is_the_csvs() {
     .unwrap();
     assert!(report.contains("reproduce:"), "{report}");
     let eval = out.join("eval");
+    // Table I is the paper's: its disk and its QP, without the feasibility layer.
+    let caption = fs::read_to_string(eval.join("table.md")).unwrap();
+    assert!(
+        caption.contains("the disk barrier, feasibility rows off"),
+        "{caption}"
+    );
     for f in [
         "summary.md",
         "data/manifest.json",

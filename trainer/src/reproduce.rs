@@ -27,6 +27,10 @@ pub struct ReproduceArgs {
     /// Also copy the two trained models into DIR/dcbf and DIR/node (e.g. www/models, the page's).
     #[arg(long)]
     pub export: Option<PathBuf>,
+    /// The dCBF's QP in training and evaluation: the paper's (off, the default: Table I as the
+    /// paper ran it), or with the feasibility layer's certificate rows (on).
+    #[arg(long, value_enum, default_value = "off")]
+    pub feasibility: FeasibilityArg,
     /// Write into folders that already hold data (--out, and --export's model folders).
     #[arg(long)]
     pub force: bool,
@@ -62,6 +66,7 @@ fn train_args(
     out: PathBuf,
     epochs: usize,
     seed: u64,
+    feasibility: FeasibilityArg,
     force: bool,
 ) -> TrainArgs {
     TrainArgs {
@@ -77,9 +82,9 @@ fn train_args(
         lr: 1e-3,
         noise: 0.6,
         theta_p: ThetaArg::Head,
-        // The paper's disk (Table I stays the paper's), trained with the feasibility rows.
+        // The paper's disk (Table I stays the paper's).
         barrier: crate::BarrierArg::Disk,
-        feasibility: crate::FeasibilityArg::On,
+        feasibility,
         val_episodes: 1,
         init: None,
         threads: 2,
@@ -156,6 +161,7 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         models.join("node"),
         s.epochs,
         args.seed,
+        args.feasibility,
         args.force,
     );
     timed(
@@ -169,6 +175,7 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         models.join("dcbf"),
         s.epochs,
         args.seed,
+        args.feasibility,
         args.force,
     );
     timed("train dCBF", &mut |o| crate::train::run(&dcbf, o), out)?;
@@ -188,7 +195,7 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         fixed_substeps: 1,
         safety: SafetyArgs {
             barrier: BarrierArg::Disk,
-            feasibility: FeasibilityArg::On,
+            feasibility: args.feasibility,
         },
         plot_scenario: 0,
         out: eval_dir.clone(),
@@ -201,13 +208,18 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let table = String::from_utf8(read(&eval_dir.join("table.md"))?)?;
     let mut md = String::new();
     let cmd = format!(
-        "trainer reproduce --out {}{}{}",
+        "trainer reproduce --out {}{}{}{}",
         args.out.display(),
         if args.quick { " --quick" } else { "" },
         if args.seed != 0 {
             format!(" --seed {}", args.seed)
         } else {
             String::new()
+        },
+        if args.feasibility == FeasibilityArg::On {
+            " --feasibility on"
+        } else {
+            ""
         }
     );
     let _ = writeln!(
