@@ -192,7 +192,7 @@ fn model_period(c: &mut Criterion) {
     for (method_name, method) in [
         ("rk4_1_step", Method::Rk4 { substeps: 1 }),
         ("dopri5", Method::Dopri5(Dopri5Options::default())),
-        ("safe_fixed_abm_10", Method::SAFE_FIXED),
+        ("safe_fixed", Method::SAFE_FIXED),
     ] {
         for (safety_name, safety) in [
             ("paper", &paper),

@@ -898,7 +898,7 @@ fn steps_with_inadmissible_stages_are_retried_shorter_or_counted() {
         atol: 1e-2,
         ..Dopri5Options::default()
     });
-    let mut run_on = |method: Method, tracked: bool| {
+    let run_on = |method: Method, tracked: bool| {
         let mut rhs = Overshoot {
             tracked,
             admissible: true,
