@@ -49,7 +49,7 @@ fn filters_and_reports_the_chain() {
 #[wasm_bindgen_test(unsupported = test)]
 fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
     let models = models();
-    for (seed, solver) in [(1.0, "dopri5"), (2.0, "fixed")] {
+    for (seed, solver) in [(1.0, "dopri5"), (3.0, "fixed")] {
         let mut sim = Simulation::new(&models, seed).ok().unwrap();
         sim.set_noise(0.4).ok().unwrap();
         sim.set_solver(solver).ok().unwrap();
