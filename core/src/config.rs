@@ -1,4 +1,4 @@
-//! The case study's numbers (DESIGN.md §2), in one place.
+//! The case study's numbers (`docs/guarantee.md`, section 1), in one place.
 
 use crate::barrier::DiskBarrier;
 use crate::filter::ControlBounds;

@@ -1,4 +1,4 @@
-//! Seeded initial states that meet the guarantee's preconditions (DESIGN.md §2).
+//! Seeded initial states inside the guarantee's start set (`docs/guarantee.md`, section 4).
 
 use crate::config::CaseStudy;
 use crate::hocbf::{BicycleDisk, DcbfRow, RowSource};

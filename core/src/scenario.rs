@@ -1,4 +1,4 @@
-//! Scenario files (DESIGN.md §5): the initial conditions of closed-loop episodes, parsed from bytes.
+//! Scenario files (format in the README's *Command line* section): the initial conditions of closed-loop episodes, parsed from bytes.
 //!
 //! ```json
 //! {"scenarios": [{"ego": {"px": -30, "py": 0, "theta": 0, "v": 20},

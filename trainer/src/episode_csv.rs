@@ -1,4 +1,4 @@
-//! Episode CSVs (DESIGN.md §5): `t,px,py,theta,v,delta,a,obs_x,obs_y,b`, one row every 0.01 s;
+//! Episode CSVs (the README's *Closed loop through the CLI*): `t,px,py,theta,v,delta,a,obs_x,obs_y,b`, one row every 0.01 s;
 //! in the footprint barrier mode one more column at the end, `b_footprint`.
 //!
 //! `b` is the paper's disk value (the ego's centre against the disk of radius `r`) in every

@@ -61,7 +61,7 @@ pub struct EvalArgs {
     /// The fixed-step solver the learned controllers also run with.
     #[arg(long, value_enum, default_value = "rk4")]
     pub fixed: SolverKind,
-    /// DESIGN.md's `--solver`: `dopri5` runs the learned controllers with the adaptive solver
+    /// `--solver`: `dopri5` runs the learned controllers with the adaptive solver
     /// only; a fixed-step solver (rk4, abm, euler) is taken as --fixed. Without it, both run.
     #[arg(long, value_enum)]
     pub solver: Option<SolverKind>,

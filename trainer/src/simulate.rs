@@ -97,7 +97,7 @@ impl std::fmt::Display for ReferenceArg {
 /// Arguments of `trainer simulate`.
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
-    /// Scenario file (JSON, DESIGN.md §5).
+    /// Scenario file (JSON; format in the README's *Command line* section).
     #[arg(long)]
     pub scenarios: PathBuf,
     /// Which controller closes the loop.

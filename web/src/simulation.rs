@@ -407,7 +407,7 @@ impl Simulation {
         Self::build(models, scenario, false, DEFAULT_BARRIER)
     }
 
-    /// A round from the first entry of a scenario file (DESIGN.md §5), in barrier mode
+    /// A round from the first entry of a scenario file (format in the README), in barrier mode
     /// `barrier` (`"footprint"` when omitted); its start is checked by core against that
     /// mode's start set (an error says which condition fails).
     #[wasm_bindgen(js_name = fromScenario)]

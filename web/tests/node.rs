@@ -13,7 +13,7 @@ const NODE_WEIGHTS: &[u8] = include_bytes!("../../www/models/node/model.safetens
 const DCBF_JSON: &[u8] = include_bytes!("../../www/models/dcbf/model.json");
 const DCBF_WEIGHTS: &[u8] = include_bytes!("../../www/models/dcbf/model.safetensors");
 
-/// The project's tolerance on `b`, m² (DESIGN.md §3).
+/// The project's tolerance on `b`, m² (`docs/guarantee.md`, section 6).
 const SAFE: f64 = -1e-3;
 
 fn models() -> Models {
