@@ -19,6 +19,7 @@ use crate::config::CaseStudy;
 use crate::feasibility::{Feasibility, FeasibilityConfig, Gains};
 use crate::filter::DcbfFilter;
 use crate::hocbf::{BarrierMode, BicycleItems, DcbfRow, RowSource};
+use crate::integrator::{IntegrateError, Integrator, Method};
 use crate::obstacle::Obstacle;
 use thiserror::Error;
 
@@ -38,6 +39,27 @@ impl Default for Safety {
             barrier: BarrierMode::Disk,
             feasibility: Some(FeasibilityConfig::default()),
         }
+    }
+}
+
+/// How far [`Safety::integrator`] refines a fixed-step period with an inadmissible step.
+pub const REFINE_FACTOR: usize = 16;
+
+impl Safety {
+    /// The integrator of the closed loop under this setting. With the feasibility layer, a
+    /// relaxed QP at a stage of a fixed-step period can only come from the step's error (its
+    /// trial state left the neighbourhood of the certified set that the rows' tolerance
+    /// covers), so such a period is redone on a finer grid, up to [`REFINE_FACTOR`] times the
+    /// sub-steps ([`Integrator::refine_inadmissible`]); the adaptive method shortens such steps
+    /// on its own. The paper's QP alone can be infeasible at the true state too, so there the
+    /// integrator runs as the method says.
+    pub fn integrator(&self, method: Method) -> Result<Integrator, IntegrateError> {
+        let integrator = Integrator::new(method)?;
+        Ok(if self.feasibility.is_some() {
+            integrator.refine_inadmissible(REFINE_FACTOR)
+        } else {
+            integrator
+        })
     }
 }
 

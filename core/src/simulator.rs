@@ -188,7 +188,9 @@ impl Simulation {
             .validate()
             .map_err(|e| SimError::Config(e.to_string()))?;
         let lidar = Lidar::new(cfg.lidar.clone()).map_err(SimError::Lidar)?;
-        let integrator = Integrator::new(cfg.method)
+        let integrator = cfg
+            .safety
+            .integrator(cfg.method)
             .map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
         let obstacles = scenario.obstacles();
         let cs = &cfg.case;
@@ -599,8 +601,11 @@ impl Simulation {
 
     /// Integrates the coming periods with `method` instead.
     pub fn set_method(&mut self, method: Method) -> Result<(), SimError> {
-        self.integrator =
-            Integrator::new(method).map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
+        self.integrator = self
+            .cfg
+            .safety
+            .integrator(method)
+            .map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
         self.cfg.method = method;
         Ok(())
     }

@@ -12,7 +12,7 @@ use dcbf_core::barrier::{Barrier, DiskBarrier};
 use dcbf_core::closed_loop::{run_episode, EpisodeError, EpisodeGrid, EpisodeSummary};
 use dcbf_core::geometry::{rects_overlap, Rect};
 use dcbf_core::hocbf::{BarrierMode, ItemBarrier};
-use dcbf_core::integrator::{Dopri5Options, Integrator, Method};
+use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::obstacle::Obstacle;
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::real::Real;
@@ -308,7 +308,9 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     cs.validate()?;
     let safety = args.safety.safety();
     let footprint = safety.barrier == BarrierMode::Footprint;
-    let mut integrator = Integrator::new(args.method()?).context("integrator options")?;
+    let mut integrator = safety
+        .integrator(args.method()?)
+        .context("integrator options")?;
     let sampler = StartSampler {
         safety: safety.clone(),
         ..StartSampler::default()

@@ -18,7 +18,8 @@ const AM4: [f64; 4] = [9.0, 19.0, -5.0, 1.0];
 /// `substeps` equal steps: steps 0, 1, 2 with classical RK4 (the history
 /// starts afresh at every call), then AB4 predict, evaluate, AM4 correct,
 /// evaluate. The final evaluation of the last step is skipped unless a
-/// sample needs the Hermite interpolant.
+/// sample needs the Hermite interpolant. Also returns whether the evaluation at `t0` was
+/// admissible.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     substeps: usize,
@@ -29,7 +30,7 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     y: &mut [f64],
     sampler: &mut Sampler,
     sample: &mut dyn FnMut(f64, &[f64]),
-) -> Result<Stats, IntegrateError> {
+) -> Result<(Stats, bool), IntegrateError> {
     let Workspace {
         k,
         ytmp,
@@ -45,7 +46,7 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     let mut stats = Stats::default();
     let h = (t1 - t0) / substeps as f64;
     eval(rhs, &mut stats, t0, y, &mut hist[slot(0)])?;
-    rhs.take_admissible();
+    let start_admissible = rhs.take_admissible();
     for i in 0..substeps {
         let last = i + 1 == substeps;
         let t = t0 + i as f64 * h;
@@ -93,5 +94,5 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
             hist[slot(i + 1)].copy_from_slice(f_new);
         }
     }
-    Ok(stats)
+    Ok((stats, start_admissible))
 }

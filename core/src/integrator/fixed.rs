@@ -20,7 +20,8 @@ pub(crate) enum Interpolation {
 /// `substeps` equal steps of `tab` from `t0` to `t1` (step ends at
 /// `t0 + i·h`, the last exactly at `t1`). `f` at a step end is the next
 /// step's first stage; on the last step it is evaluated only if the
-/// Hermite interpolant is needed for a sample.
+/// Hermite interpolant is needed for a sample. Also returns whether the evaluation at `t0` was
+/// admissible.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     tab: &Tableau,
@@ -33,7 +34,7 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     y: &mut [f64],
     sampler: &mut Sampler,
     sample: &mut dyn FnMut(f64, &[f64]),
-) -> Result<Stats, IntegrateError> {
+) -> Result<(Stats, bool), IntegrateError> {
     let Workspace {
         f0,
         k,
@@ -46,7 +47,7 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
     let mut stats = Stats::default();
     let h = (t1 - t0) / substeps as f64;
     eval(rhs, &mut stats, t0, y, f0)?;
-    rhs.take_admissible();
+    let start_admissible = rhs.take_admissible();
     for i in 0..substeps {
         let last = i + 1 == substeps;
         let t = t0 + i as f64 * h;
@@ -77,5 +78,5 @@ pub(crate) fn integrate<R: OdeRhs + ?Sized>(
         y.copy_from_slice(y_new);
         std::mem::swap(f0, f_new);
     }
-    Ok(stats)
+    Ok((stats, start_admissible))
 }

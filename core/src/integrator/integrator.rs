@@ -114,6 +114,12 @@ pub(crate) fn validate_call(
 pub struct Integrator {
     method: Method,
     ws: Workspace,
+    /// Largest factor by which a fixed-step call is refined (1: never).
+    refine: usize,
+    /// The state at `t0`, restored before a refined attempt.
+    y_start: Vec<f64>,
+    /// The samples of the attempt in progress, `(t, y…)` flat, replayed once it is kept.
+    replay: Vec<f64>,
 }
 
 impl Integrator {
@@ -129,7 +135,28 @@ impl Integrator {
                 Workspace::new(Tableau::rk4().stages() - 1, 0, 4)
             }
         };
-        Ok(Self { method, ws })
+        Ok(Self {
+            method,
+            ws,
+            refine: 1,
+            y_start: Vec::new(),
+            replay: Vec::new(),
+        })
+    }
+
+    /// Fixed-step methods redo a call whose steps had an inadmissible evaluation (see
+    /// [`OdeRhs::take_admissible`]) from its start with twice the sub-steps, then four times, …
+    /// up to `max_factor` times (a power of two at most `max_factor`; 1 turns it off, the
+    /// default), keeping the first attempt without one, else the finest. Only from an admissible
+    /// start: where the state at `t0` is already outside the right-hand side's domain, shorter
+    /// steps cannot help. The adaptive method retries steps on its own and ignores this.
+    ///
+    /// The cost stays that of the nominal grid except in the calls that need more; the samples
+    /// and the end state are those of the kept attempt, and [`Stats`] counts every evaluation,
+    /// the kept attempt's steps as accepted and the discarded attempts' as rejected.
+    pub fn refine_inadmissible(mut self, max_factor: usize) -> Self {
+        self.refine = max_factor.max(1);
+        self
     }
 
     /// The method this integrator runs.
@@ -167,45 +194,111 @@ impl Integrator {
                 Method::Dopri5(options) => {
                     dopri5::integrate(options, &mut self.ws, rhs, t0, t1, y, &mut sampler, sample)?
                 }
-                Method::Rk4 { substeps } => fixed::integrate(
-                    &Tableau::rk4(),
-                    fixed::Interpolation::Hermite,
-                    *substeps,
-                    &mut self.ws,
-                    rhs,
-                    t0,
-                    t1,
-                    y,
-                    &mut sampler,
-                    sample,
-                )?,
-                Method::Euler { substeps } => fixed::integrate(
-                    &Tableau::euler(),
-                    fixed::Interpolation::Linear,
-                    *substeps,
-                    &mut self.ws,
-                    rhs,
-                    t0,
-                    t1,
-                    y,
-                    &mut sampler,
-                    sample,
-                )?,
-                Method::AdamsBashforthMoulton { substeps } => adams::integrate(
-                    *substeps,
-                    &mut self.ws,
-                    rhs,
-                    t0,
-                    t1,
-                    y,
-                    &mut sampler,
-                    sample,
-                )?,
+                _ => self.fixed(rhs, t0, t1, y, &mut sampler, sample)?,
             }
         } else {
             Stats::default()
         };
         sampler.finish(y, sample);
         Ok(stats)
+    }
+
+    /// A fixed-step method over `[t0, t1]`, refined as [`Integrator::refine_inadmissible`] says.
+    fn fixed<R: OdeRhs + ?Sized>(
+        &mut self,
+        rhs: &mut R,
+        t0: f64,
+        t1: f64,
+        y: &mut [f64],
+        sampler: &mut Sampler,
+        sample: &mut dyn FnMut(f64, &[f64]),
+    ) -> Result<Stats, IntegrateError> {
+        if self.refine == 1 {
+            return Ok(self.attempt(1, rhs, t0, t1, y, sampler, sample)?.0);
+        }
+        let n = y.len();
+        self.y_start.clear();
+        self.y_start.extend_from_slice(y);
+        let mut replay = std::mem::take(&mut self.replay);
+        let sampler_start = sampler.clone();
+        let mut total = Stats::default();
+        let mut factor = 1;
+        loop {
+            replay.clear();
+            let mut buffer = |t: f64, z: &[f64]| {
+                replay.push(t);
+                replay.extend_from_slice(z);
+            };
+            let attempt = self.attempt(factor, rhs, t0, t1, y, sampler, &mut buffer);
+            let (stats, start_admissible) = match attempt {
+                Ok(a) => a,
+                Err(e) => {
+                    self.replay = replay;
+                    return Err(e);
+                }
+            };
+            total.rhs_evals += stats.rhs_evals;
+            if stats.inadmissible == 0 || !start_admissible || 2 * factor > self.refine {
+                total.accepted += stats.accepted;
+                total.inadmissible += stats.inadmissible;
+                break;
+            }
+            total.rejected += stats.accepted;
+            y.copy_from_slice(&self.y_start);
+            *sampler = sampler_start.clone();
+            factor *= 2;
+        }
+        for s in replay.chunks_exact(n + 1) {
+            sample(s[0], &s[1..]);
+        }
+        self.replay = replay;
+        Ok(total)
+    }
+
+    /// One fixed-step pass with `factor` times the method's sub-steps.
+    #[allow(clippy::too_many_arguments)]
+    fn attempt<R: OdeRhs + ?Sized>(
+        &mut self,
+        factor: usize,
+        rhs: &mut R,
+        t0: f64,
+        t1: f64,
+        y: &mut [f64],
+        sampler: &mut Sampler,
+        sample: &mut dyn FnMut(f64, &[f64]),
+    ) -> Result<(Stats, bool), IntegrateError> {
+        let ws = &mut self.ws;
+        match self.method {
+            Method::Rk4 { substeps } => fixed::integrate(
+                &Tableau::rk4(),
+                fixed::Interpolation::Hermite,
+                substeps * factor,
+                ws,
+                rhs,
+                t0,
+                t1,
+                y,
+                sampler,
+                sample,
+            ),
+            Method::Euler { substeps } => fixed::integrate(
+                &Tableau::euler(),
+                fixed::Interpolation::Linear,
+                substeps * factor,
+                ws,
+                rhs,
+                t0,
+                t1,
+                y,
+                sampler,
+                sample,
+            ),
+            Method::AdamsBashforthMoulton { substeps } => {
+                adams::integrate(substeps * factor, ws, rhs, t0, t1, y, sampler, sample)
+            }
+            Method::Dopri5(_) => Err(IntegrateError::invalid(
+                "the adaptive method has no fixed-step pass",
+            )),
+        }
     }
 }

@@ -15,8 +15,10 @@ use super::options::Dopri5Options;
 /// follow the backup law's fast steering transient), and at 10 sub-steps the
 /// integration error carried it below the rows' floor often enough that a QP
 /// relaxed in 15 of the soak's 10,080 fixed-step episodes (both barrier modes;
-/// 7 at 20 sub-steps, all in footprint mode, and 3 with today's certificate). `trainer audit --solver abm
-/// --substeps N` measures the trade-off for any `N`.
+/// 3 at 20 sub-steps, all in footprint mode, and 1 once the closed loop redoes a
+/// period with a relaxed step on a finer grid, see
+/// [`crate::safety::Safety::integrator`]). `trainer audit --solver abm --substeps N`
+/// measures the trade-off for any `N`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Method {
     /// Adaptive Dormand–Prince 5(4) with dense output (HNW I, §II.4–II.6).

@@ -3,7 +3,7 @@
 /// The output grid `t0, t0 + dt, t0 + 2dt, …` (computed as `t0 + k·dt`),
 /// closed by a sample exactly at `t1`; grid points within `1e-9·dt` of `t1`
 /// are merged into that final sample.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub(crate) struct Sampler {
     t0: f64,
     t1: f64,

@@ -926,3 +926,74 @@ fn steps_with_inadmissible_stages_are_retried_shorter_or_counted() {
     assert!(overshoots > 0 && fixed.inadmissible > 0, "{fixed}");
     assert!(fixed.inadmissible <= fixed.accepted);
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn fixed_step_calls_with_inadmissible_steps_are_refined_when_asked() {
+    let run_refined = |method: Method, y0: f64, refine: usize| {
+        let mut rhs = Overshoot {
+            tracked: true,
+            admissible: true,
+            overshoots: 0,
+        };
+        let mut integ = Integrator::new(method).unwrap().refine_inadmissible(refine);
+        let mut y = [y0];
+        let mut samples = Vec::new();
+        let stats = integ
+            .integrate(&mut rhs, 0.0, 1.0, &mut y, Some(0.01), &mut |t, z| {
+                samples.push((t, z[0]))
+            })
+            .unwrap();
+        (y[0], stats, samples)
+    };
+    for method in [
+        Method::Rk4 { substeps: 20 },
+        Method::AdamsBashforthMoulton { substeps: 20 },
+    ] {
+        let (_, plain, plain_samples) = run_refined(method, 1.0, 1);
+        assert!(plain.inadmissible > 0 && plain.rejected == 0, "{plain}");
+        let (y, refined, samples) = run_refined(method, 1.0, 16);
+        // The whole call is redone on finer grids until no step has an overshooting stage; the
+        // discarded attempts' steps are rejected, the kept one's accepted (a multiple of 20).
+        assert_eq!(refined.inadmissible, 0, "{method:?}: {refined}");
+        assert!(refined.rejected >= 20 && refined.accepted % 20 == 0, "{refined}");
+        assert!(refined.accepted > 20 && refined.accepted <= 20 * 16, "{refined}");
+        assert!(refined.rhs_evals > plain.rhs_evals);
+        assert!((y - (-50.0f64).exp()).abs() < 1e-4, "{method:?}: {y}");
+        // Every sample once, in order, on the same grid as without refinement, from the kept
+        // attempt (all positive: the finer grid's solution).
+        assert_eq!(samples.len(), plain_samples.len());
+        for (s, p) in samples.iter().zip(&plain_samples) {
+            assert_eq!(s.0, p.0);
+            assert!(s.1 > 0.0, "{s:?}");
+        }
+        // From an inadmissible start refinement cannot help, and is not tried.
+        let (_, outside, _) = run_refined(method, -1.0, 16);
+        assert_eq!(outside.rejected, 0, "{outside}");
+        assert_eq!(outside.accepted, 20);
+    }
+}
+
+/// The closed loop refines fixed-step periods with the feasibility layer only.
+#[wasm_bindgen_test(unsupported = test)]
+fn the_closed_loop_refines_with_the_feasibility_layer_only() {
+    use dcbf_core::safety::Safety;
+    let rejected = |safety: Safety| {
+        let mut rhs = Overshoot {
+            tracked: true,
+            admissible: true,
+            overshoots: 0,
+        };
+        let mut integ = safety.integrator(Method::SAFE_FIXED).unwrap();
+        let mut y = [1.0];
+        let stats = integ
+            .integrate(&mut rhs, 0.0, 1.0, &mut y, None, &mut |_, _| {})
+            .unwrap();
+        stats.rejected
+    };
+    assert!(rejected(Safety::default()) > 0);
+    let paper = Safety {
+        feasibility: None,
+        ..Safety::default()
+    };
+    assert_eq!(rejected(paper), 0);
+}
