@@ -955,8 +955,14 @@ fn fixed_step_calls_with_inadmissible_steps_are_refined_when_asked() {
         // The whole call is redone on finer grids until no step has an overshooting stage; the
         // discarded attempts' steps are rejected, the kept one's accepted (a multiple of 20).
         assert_eq!(refined.inadmissible, 0, "{method:?}: {refined}");
-        assert!(refined.rejected >= 20 && refined.accepted % 20 == 0, "{refined}");
-        assert!(refined.accepted > 20 && refined.accepted <= 20 * 16, "{refined}");
+        assert!(
+            refined.rejected >= 20 && refined.accepted % 20 == 0,
+            "{refined}"
+        );
+        assert!(
+            refined.accepted > 20 && refined.accepted <= 20 * 16,
+            "{refined}"
+        );
         assert!(refined.rhs_evals > plain.rhs_evals);
         assert!((y - (-50.0f64).exp()).abs() < 1e-4, "{method:?}: {y}");
         // Every sample once, in order, on the same grid as without refinement, from the kept
