@@ -242,17 +242,21 @@ fn chain_slack(p: &QpProblem<'_>, sol: &QpSolution, slack: f64, out: &mut QpGrad
         let scale = p.h[i].abs() + shift.abs() + dot(p.row(i), p.row(i)).sqrt() * y_norm;
         dot(p.row(i), v) - p.h[i] - shift <= 1e-9 * scale.max(1.0)
     });
+    // `μ ≥ 0` is dual feasible by construction, and its dual value `−Σ μ_i h_i` is `s_vertex`:
+    // where that is `s*`, `μ` is an optimal dual (weak duality), whether or not the candidate
+    // vertex itself is feasible (at a degenerate optimum a row with `μ_i = 0` can complete an
+    // infeasible vertex; the sensitivity does not depend on it). `∂s*/∂G_ij = μ_i y_j` needs a
+    // primal optimum: the vertex where it is feasible, else the layer's `ŷ`, which lies within
+    // the loosening margin of the optimal face.
     let mu_scale = mu.iter().fold(0.0_f64, |x, m| x.max(m.abs()));
-    if (s_vertex - slack).abs() > 1e-6 * (1.0 + slack)
-        || !feasible
-        || mu.iter().any(|&m| m < -1e-9 * mu_scale)
-    {
+    if (s_vertex - slack).abs() > 1e-6 * (1.0 + slack) || mu.iter().any(|&m| m < -1e-9 * mu_scale) {
         return;
     }
+    let y_opt = if feasible { v } else { &sol.yhat[..] };
     for (k, &i) in tight.iter().enumerate() {
         out.dh[i] -= total * mu[k];
         for j in 0..n {
-            out.dg[i * n + j] += total * mu[k] * v[j];
+            out.dg[i * n + j] += total * mu[k] * y_opt[j];
         }
     }
 }

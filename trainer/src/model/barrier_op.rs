@@ -39,7 +39,7 @@ use dcbf_core::config::CaseStudy;
 use dcbf_core::feasibility::{BackupLaw, Certificate, FeasibilityConfig, Found, Gains};
 use dcbf_core::hocbf::{BicycleItems, DcbfRow, DcbfRowGrad, HocbfParams, Item, RowSource};
 use dcbf_core::qp::{
-    backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
+    backward, DenseQp, QpError, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
 };
 use dcbf_core::safety::Safety;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -406,7 +406,31 @@ impl BarrierOp {
             kinds: &out.kinds,
         };
         qp.solve(&p, &mut out.solution)
-            .map_err(|e| err(format!("barrier op: QP: {e}")))
+            .map_err(|e| err(format!("barrier op: QP: {e}")))?;
+        // The filter's fallback (`DcbfFilter::filter`): a relaxed solve with certificate rows is
+        // redone with the dCBF rows hard, only the certificate's loosened, where the dCBF and
+        // bound rows are feasible on their own. The kinds then say which rows the slack
+        // loosened, for the backward pass.
+        let certificate_rows = out.h.len() - n - 2 * NU;
+        if certificate_rows > 0 && out.solution.status != QpStatus::Solved {
+            out.kinds[..n].fill(RowKind::Hard);
+            let p = QpProblem {
+                weights: &WEIGHTS,
+                y,
+                g: &out.g,
+                h: &out.h,
+                kinds: &out.kinds,
+            };
+            let mut fallback = QpSolution::default();
+            match qp.solve(&p, &mut fallback) {
+                Ok(()) => out.solution = fallback,
+                Err(QpError::HardRowsInfeasible { .. }) => {
+                    out.kinds[..n].fill(RowKind::Safety);
+                }
+                Err(e) => return Err(err(format!("barrier op: QP: {e}"))),
+            }
+        }
+        Ok(())
     }
 
     /// [`BarrierOp::solve_sample_with`] with a fresh solver.
@@ -796,6 +820,82 @@ mod tests {
     fn losses(op: &BarrierOp, y: &Tensor, p: &Tensor, w: &Tensor) -> Vec<f64> {
         let out = op.apply(y, p).unwrap();
         (out * w).unwrap().sum(1).unwrap().to_vec1::<f64>().unwrap()
+    }
+
+    /// The gradient through a relaxed solve at a degenerate optimum of the slack's LP. The
+    /// sample is one of the sequence check's stage evaluations
+    /// (`dcbf_sequence_gradient_with_footprint_and_feasibility_rows`): the footprint's corners
+    /// 19 m behind the vehicle, closing at 6.6 m/s, with a law that does not certify the state,
+    /// so the QP relaxes (slack 49.6). The slack is set by a corner's dCBF row and a bound row;
+    /// the LP's third tight row has a zero multiplier and completes a vertex that violates
+    /// another row. `qp::backward` used to reject that vertex and hold the slack constant
+    /// (autograd −26.8 for `p1` against central differences' −1.0); an optimal dual does not
+    /// need a feasible vertex.
+    #[test]
+    fn relaxed_certificate_sample_gradient_matches_central_differences() {
+        use dcbf_core::hocbf::BarrierMode;
+        let op = BarrierOp::with_safety(
+            CaseStudy::default(),
+            Safety {
+                barrier: BarrierMode::Footprint,
+                ..Safety::default()
+            },
+        );
+        let y = [-4.274832623212136e-1, -3.9148291648729394e0];
+        let p: [f64; PROBLEM_DIM] = [
+            2.035497973561287e1,
+            -3.4268510341644287e-1,
+            -4.476809501647951e-3,
+            1.7574322640895844e1,
+            1.8538491027980122e-2,
+            3.008717068701062e-1,
+            2.0,
+            2.0,
+            2.704324393695466e0,
+            3.9539530110359195e1,
+            0.0,
+            1.0974930047988892e1,
+            0.0,
+            0.0,
+        ];
+        let s = op.solve_sample(&y, &p).unwrap();
+        assert!(matches!(s.solution.status, QpStatus::Relaxed { .. }));
+        let mut worst = (0.0, String::new());
+        for w in [[1.0, 0.0], [0.0, 1.0]] {
+            let (gy, gp) = op.grad_sample(&y, &p, &w).unwrap();
+            let f = |yy: [f64; 2], pp: [f64; PROBLEM_DIM]| {
+                let s = op.solve_sample(&yy, &pp).unwrap();
+                s.solution.yhat[0] * w[0] + s.solution.yhat[1] * w[1]
+            };
+            let scale = gy
+                .iter()
+                .chain(&gp[..N_DIFF])
+                .fold(1e-9_f64, |m, v| m.max(v.abs()));
+            for c in 0..NU + N_DIFF {
+                let (g, fd) = if c < NU {
+                    let h = 1e-6 * y[c].abs().max(1.0);
+                    let (mut a, mut b) = (y, y);
+                    a[c] += h;
+                    b[c] -= h;
+                    (gy[c], (f(a, p) - f(b, p)) / (2.0 * h))
+                } else {
+                    let j = c - NU;
+                    let h = 1e-6 * p[j].abs().max(1.0);
+                    let (mut a, mut b) = (p, p);
+                    a[j] += h;
+                    b[j] -= h;
+                    (gp[j], (f(y, a) - f(y, b)) / (2.0 * h))
+                };
+                let rel = (g - fd).abs() / scale;
+                if rel > worst.0 {
+                    worst = (
+                        rel,
+                        format!("w {w:?} column {c}: autograd {g:e}, central {fd:e}"),
+                    );
+                }
+            }
+        }
+        assert!(worst.0 < 1e-5, "{}", worst.1);
     }
 
     #[test]

@@ -688,13 +688,10 @@ mod tests {
         feasibility_gradient(dcbf_core::hocbf::BarrierMode::Disk);
     }
 
-    /// Known defect, open: since the backup laws' steering band went from 0.02 to 0.1 rad, this
-    /// batch's derivative of `l4.bias[1]` is −1.388 against central differences' −1.409 (and
-    /// `l0.weight[830]` off by 1e-4 relative); the differences are stable for steps from 1e-5
-    /// to 1e-7, so the loss is smooth there and the gradient misses a term. Run it with
-    /// `cargo test -p dcbf-trainer --lib -- --ignored`.
+    /// The footprint's four corner rows with the feasibility rows: some stage evaluations of
+    /// this batch relax the QP at a degenerate optimum of the slack's LP (see
+    /// `barrier_op::tests::relaxed_certificate_sample_gradient_matches_central_differences`).
     #[test]
-    #[ignore = "known defect: footprint + feasibility gradient off by 1.5 % (see the doc comment)"]
     fn dcbf_sequence_gradient_with_footprint_and_feasibility_rows() {
         feasibility_gradient(dcbf_core::hocbf::BarrierMode::Footprint);
     }
