@@ -389,6 +389,11 @@ fn fd_check(p: &Prob, c: &[f64], ctx: &str) {
 /// `fd_check` with the absolute floor of the tolerance at `floor` times 1e-5 times the largest
 /// gradient component.
 fn fd_check_with_floor(p: &Prob, c: &[f64], ctx: &str, floor: f64) {
+    fd_check_except(p, c, ctx, floor, |_, _| false);
+}
+
+/// [`fd_check_with_floor`] skipping the entries `skip(field, k)` says.
+fn fd_check_except(p: &Prob, c: &[f64], ctx: &str, floor: f64, skip: impl Fn(&str, usize) -> bool) {
     let mut dense = DenseQp::new();
     let loss = |q: &Prob| -> f64 {
         let mut d = DenseQp::new();
@@ -410,6 +415,9 @@ fn fd_check_with_floor(p: &Prob, c: &[f64], ctx: &str, floor: f64) {
     ];
     for (name, field, an) in fields {
         for (k, &an_k) in an.iter().enumerate() {
+            if skip(name, k) {
+                continue;
+            }
             let mut q = p.clone();
             let x = field(&mut q)[k];
             let eps = 1e-6 * x.abs().max(1.0);
@@ -821,5 +829,77 @@ fn backward_of_relaxed_solutions_matches_central_finite_differences() {
         // moves ŷ at that order: the absolute floor is 1e-5 of the largest component.
         fd_check_with_floor(&p, &c, &format!("relaxed #{checked} s*={slack}"), 1.0);
         checked += 1;
+    }
+}
+
+/// A relaxed solve whose slack's LP has a degenerate optimum: the slack is set by a safety row
+/// and a hard bound that both act on `ŷ_0` alone, so `ŷ_1` is free along an edge, and the
+/// candidate vertex completed by a third row (whose multiplier is zero) violates another row.
+/// An optimal dual still gives the slack's sensitivity. (The rows are a footprint + feasibility
+/// QP of the trainer's sequence check: four corner rows, the bound box, four certificate rows.)
+/// The `ŷ_1` coefficients of the rows that act on `ŷ_0` alone are skipped: giving the tight row a
+/// `ŷ_1` term tilts it along the optimal edge, where `s*` has a kink (its one-sided derivatives
+/// are the edge's two ends), so central differences average two slopes there.
+#[wasm_bindgen_test(unsupported = test)]
+fn backward_of_a_relaxed_solve_at_a_degenerate_slack_optimum() {
+    let p = Prob {
+        w: vec![1.0, 1.0],
+        y: vec![-0.4274832623212136, -3.9148291648729394],
+        g: vec![
+            -677.4041554640671,
+            0.0,
+            -136.307402703247,
+            0.0,
+            136.30740270324702,
+            0.0,
+            677.4041554640672,
+            0.0,
+            1.0,
+            0.0,
+            -1.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            -1.0,
+            -3348.0580941104445,
+            32.75868664323735,
+            -3073.3894484172242,
+            33.32933846059134,
+            -2646.782335526163,
+            43.616843668022476,
+            -2372.113689832942,
+            44.18749548537646,
+        ],
+        h: vec![
+            183.1890460106593,
+            -115.07236546263934,
+            835.8092053008386,
+            537.5477938275401,
+            0.4804615089720199,
+            0.5175384910279801,
+            3.6911282931298937,
+            4.292871706870106,
+            212.09613726366405,
+            -538.3636779048381,
+            206.43805562300258,
+            -544.0217595454998,
+        ],
+        kinds: [
+            [RowKind::Safety; 4],
+            [RowKind::Hard; 4],
+            [RowKind::Safety; 4],
+        ]
+        .concat(),
+    };
+    let sol = solve_with(&mut DenseQp::new(), &p).unwrap();
+    let QpStatus::Relaxed { slack } = sol.status else {
+        panic!("the problem must relax: {:?}", sol.status);
+    };
+    assert!((slack - 49.5819).abs() < 1e-3, "{slack}");
+    for c in [[1.0, 0.0], [0.0, 1.0], [0.6, -0.8]] {
+        fd_check_except(&p, &c, "degenerate slack optimum", 1.0, |field, k| {
+            field == "g" && p.g[k] == 0.0
+        });
     }
 }
