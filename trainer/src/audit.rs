@@ -55,7 +55,7 @@ pub enum SolverKind {
     Rk4,
     /// Forward Euler, `--substeps` fixed steps per period.
     Euler,
-    /// Adams–Bashforth–Moulton 4 (torchdiffeq's fixed_adams), `--substeps` per period.
+    /// Adams–Bashforth–Moulton 4 (after torchdiffeq's fixed_adams), `--substeps` per period.
     Abm,
 }
 

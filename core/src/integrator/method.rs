@@ -37,12 +37,18 @@ pub enum Method {
     /// the first three of each call done with classical RK4 (the history is
     /// not carried across calls); cubic Hermite dense output.
     ///
-    /// This corresponds to torchdiffeq's `fixed_adams` bootstrapping; with
-    /// `substeps ≤ 3` only RK4 steps are taken, so `substeps = 1` is exactly
-    /// one RK4 step, as in torchdiffeq. Unlike torchdiffeq's `fixed_adams`
-    /// (which raises the order up to 12 as history accumulates and iterates
-    /// the corrector to convergence) the order stays 4 and the corrector is
-    /// applied once.
+    /// Against torchdiffeq's `fixed_adams` (read from its source,
+    /// `torchdiffeq/_impl/fixed_adams.py` and `rk_common.py`): torchdiffeq builds a
+    /// new solver, with an empty history, at every `odeint` call, steps on the
+    /// output grid unless `step_size` is given, and takes an RK4 step while the
+    /// history holds fewer than three derivatives — Kutta's 3/8 rule
+    /// (`rk4_alt_step_func`, also what its `rk4` method runs), not the classical
+    /// tableau used here. From the third step on it predicts with Adams–Bashforth of
+    /// the order the history allows (up to 11) and iterates the Adams–Moulton
+    /// corrector up to 4 times until it converges to `rtol`/`atol`. Called once per
+    /// 0.1 s period with the period's two ends as its grid, `fixed_adams` is therefore
+    /// exactly one 3/8-rule RK4 step per period. Here the order stays 4, the corrector
+    /// is applied once, and `substeps ≤ 3` takes only classical RK4 steps.
     AdamsBashforthMoulton {
         /// Number of equal steps per call, ≥ 1.
         substeps: usize,
