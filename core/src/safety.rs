@@ -14,6 +14,33 @@
 //! From such a start the filter's QP is feasible at every instant and its solution keeps every
 //! `b_q ≥ 0` and the controls within their bounds, whatever the reference (in continuous time;
 //! the integrator's error is measured, see the README).
+//!
+//! ```
+//! use dcbf_core::config::CaseStudy;
+//! use dcbf_core::hocbf::BarrierMode;
+//! use dcbf_core::qp::QpStatus;
+//! use dcbf_core::safety::Safety;
+//!
+//! let cs = CaseStudy::default();
+//! let safety = Safety { barrier: BarrierMode::Footprint, ..Safety::default() };
+//! // The ego 22 m behind a vehicle at the origin, in its lane, at 16 m/s against its 10.
+//! let obstacles = [cs.obstacle(0.0, 0.0, 10.0)];
+//! let (x, u) = ([-22.0, 0.0, 0.0, 16.0], [0.0, 0.0]);
+//! cs.check_start(&safety, &x, &u, &obstacles, cs.p).expect("inside the start set");
+//!
+//! // The filter of one control period: the backup law is chosen at its start, then every
+//! // evaluation filters the network's reference y = (δ̇, ȧ).
+//! let mut filter = cs.safety_filter(&safety, &obstacles);
+//! filter.begin_period(&x, &u, 0.0)?;
+//! filter.filter(&x, &u, 0.0, &[-4.0, 0.0])?; // the network steers hard right
+//! assert_eq!(filter.solution.status, QpStatus::Solved);
+//! // The rows: the four corners' dCBF rows, the four bound rows, then the certificate's; here
+//! // a certificate row takes the steering over (the backup manoeuvre must stay possible).
+//! let certificate = 4 + 4..;
+//! assert!(filter.solution.active[certificate].iter().any(|&a| a));
+//! assert!(filter.solution.yhat[0] > 0.0);
+//! # Ok::<(), dcbf_core::filter::FilterError>(())
+//! ```
 
 use crate::config::CaseStudy;
 use crate::feasibility::{Feasibility, FeasibilityConfig, Gains};

@@ -106,7 +106,7 @@ pub enum Command {
     /// a breach of the guarantee (unless `--allow-violations` or `--no-filter`).
     Audit(AuditArgs),
     /// Run closed-loop episodes of a controller on the scenarios of a file; writes one CSV per
-    /// episode (episodes/<controller>/NNNN.csv) and metrics.json.
+    /// episode (`episodes/<controller>/NNNN.csv`) and `metrics.json`.
     Simulate(SimulateArgs),
     /// Write a scenario file of seeded safe starts from the default sampler.
     Scenarios(ScenariosArgs),

@@ -126,7 +126,7 @@ pub struct SimulateArgs {
     /// metrics.json as "skipped") instead of rejecting the file.
     #[arg(long)]
     pub skip_invalid: bool,
-    /// Output folder (episodes/<controller>/NNNN.csv and metrics.json).
+    /// Output folder (`episodes/<controller>/NNNN.csv` and `metrics.json`).
     #[arg(long)]
     pub out: PathBuf,
     /// Write into an output folder that already holds data.

@@ -90,7 +90,8 @@ impl QpGrad {
 ///
 /// For a [`Relaxed`](super::QpStatus::Relaxed) solution this differentiates the layer as it
 /// computes it: phase 2 with the safety rows' right-hand sides loosened to `hᵢ + L(s*)`, and the
-/// phase-1 slack `s*` itself as a function of the data (see [`chain_slack`]).
+/// phase-1 slack `s*` itself as a function of the data (its LP sensitivity: the multipliers
+/// of the tight rows at the optimum).
 /// Linearly dependent active rows are handled by a ridge-regularised Schur complement
 /// (approximately the least-squares / minimum-norm multiplier sensitivity).
 pub fn backward(

@@ -25,6 +25,26 @@
 //! Solvers: [`DenseQp`] (exact Goldfarb–Idnani dual active set, `n ≤ 8`, allocation-free
 //! once warm) and [`ClarabelQp`] (interior point, any `n`). [`backward`] differentiates
 //! the solution (OptNet).
+//!
+//! ```
+//! use dcbf_core::qp::{backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind};
+//!
+//! // Project y = (2, 1) onto ŷ₀ + ŷ₁ ≤ 1 (a safety row) inside the box |ŷᵢ| ≤ 3 (hard rows).
+//! let g = [1.0, 1.0, 1.0, 0.0, -1.0, 0.0, 0.0, 1.0, 0.0, -1.0];
+//! let h = [1.0, 3.0, 3.0, 3.0, 3.0];
+//! let kinds = [RowKind::Safety, RowKind::Hard, RowKind::Hard, RowKind::Hard, RowKind::Hard];
+//! let p = QpProblem { weights: &[1.0, 1.0], y: &[2.0, 1.0], g: &g, h: &h, kinds: &kinds };
+//! let mut sol = QpSolution::default();
+//! DenseQp::new().solve(&p, &mut sol)?;
+//! assert_eq!(sol.status, QpStatus::Solved);
+//! assert!((sol.yhat[0] - 1.0).abs() < 1e-12 && sol.yhat[1].abs() < 1e-12);
+//!
+//! // ∂(ŷ₀)/∂y: moving y along the row moves ŷ, moving it across does not.
+//! let mut grad = QpGrad::new();
+//! backward(&p, &sol, &[1.0, 0.0], &mut grad)?;
+//! assert!((grad.dy[0] - 0.5).abs() < 1e-12 && (grad.dy[1] + 0.5).abs() < 1e-12);
+//! # Ok::<(), dcbf_core::qp::QpError>(())
+//! ```
 
 mod backward;
 mod clarabel;
