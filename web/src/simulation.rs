@@ -486,8 +486,9 @@ impl Simulation {
         Ok(())
     }
 
-    /// Chooses the solver: `"dopri5"` (adaptive Dormand–Prince 5(4)) or `"fixed"` (4th-order
-    /// Adams–Bashforth–Moulton, 10 steps per period). The step-time record starts again.
+    /// Chooses the solver: `"dopri5"` (adaptive Dormand–Prince 5(4)) or `"fixed"`
+    /// (`Method::SAFE_FIXED`: 4th-order Adams–Bashforth–Moulton, 20 steps per period). The
+    /// step-time record starts again.
     #[wasm_bindgen(js_name = setSolver)]
     pub fn set_solver(&mut self, name: &str) -> Result<(), JsError> {
         let m = method(name)?;

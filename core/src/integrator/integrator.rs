@@ -268,37 +268,31 @@ impl Integrator {
         sample: &mut dyn FnMut(f64, &[f64]),
     ) -> Result<(Stats, bool), IntegrateError> {
         let ws = &mut self.ws;
-        match self.method {
-            Method::Rk4 { substeps } => fixed::integrate(
-                &Tableau::rk4(),
-                fixed::Interpolation::Hermite,
-                substeps * factor,
-                ws,
-                rhs,
-                t0,
-                t1,
-                y,
-                sampler,
-                sample,
-            ),
-            Method::Euler { substeps } => fixed::integrate(
-                &Tableau::euler(),
-                fixed::Interpolation::Linear,
-                substeps * factor,
-                ws,
-                rhs,
-                t0,
-                t1,
-                y,
-                sampler,
-                sample,
-            ),
-            Method::AdamsBashforthMoulton { substeps } => {
-                adams::integrate(substeps * factor, ws, rhs, t0, t1, y, sampler, sample)
+        let (tab, interpolation, substeps) = match self.method {
+            Method::Rk4 { substeps } => (Tableau::rk4(), fixed::Interpolation::Hermite, substeps),
+            Method::Euler { substeps } => {
+                (Tableau::euler(), fixed::Interpolation::Linear, substeps)
             }
-            Method::Dopri5(_) => Err(IntegrateError::invalid(
-                "the adaptive method has no fixed-step pass",
-            )),
-        }
+            Method::AdamsBashforthMoulton { substeps } => {
+                return adams::integrate(substeps * factor, ws, rhs, t0, t1, y, sampler, sample)
+            }
+            Method::Dopri5(_) => {
+                return Err(IntegrateError::invalid(
+                    "the adaptive method has no fixed-step pass",
+                ))
+            }
+        };
+        fixed::integrate(
+            &tab,
+            interpolation,
+            substeps * factor,
+            ws,
+            rhs,
+            t0,
+            t1,
+            y,
+            sampler,
+            sample,
+        )
     }
 }
