@@ -4,8 +4,9 @@
 #   --build-only   build www/pkg/ and stop (what scripts/test.sh does before the browser test)
 #   --no-build     serve what www/pkg/ already holds
 #
-# The build: dcbf-web in release for wasm32, then `wasm-bindgen --target web` into www/pkg/
-# (generated, not committed). The server is Python's standard http.server; it also sends the
+# The build: what it needs installed first (scripts/setup.sh --page: the wasm target and
+# wasm-bindgen-cli, once), dcbf-web in release for wasm32, then `wasm-bindgen --target web` into
+# www/pkg/ (generated, not committed). The server is Python's standard http.server; it also sends the
 # cross-origin-isolation headers, which give the page's step-time plot a 5 µs timer instead of
 # 100 µs. Any other static server works too (the page then says its timer is coarser).
 set -euo pipefail
@@ -19,7 +20,7 @@ for arg in "$@"; do
     --build-only) serve=0 ;;
     --no-build) build=0 ;;
     -h | --help)
-      sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'
+      sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'
       exit 0
       ;;
     *)
@@ -34,10 +35,9 @@ for arg in "$@"; do
 done
 
 if [ "${build}" = 1 ]; then
-  if ! command -v wasm-bindgen >/dev/null 2>&1; then
-    echo "serve: wasm-bindgen is missing; run scripts/setup.sh first" >&2
-    exit 1
-  fi
+  # The wasm target and wasm-bindgen-cli at the locked version, installed once (idempotent);
+  # not the browser test's set-up.
+  scripts/setup.sh --page
   cargo build --release --target wasm32-unknown-unknown -p dcbf-web
   rm -rf www/pkg
   wasm-bindgen --target web --no-typescript --remove-name-section --out-dir www/pkg \

@@ -4,20 +4,36 @@
 #  - wasm-bindgen-cli at exactly the version of the wasm-bindgen crate in Cargo.lock,
 #  - Debian's chromium and the browser test's npm packages (tests/browser/).
 # Safe to run again: each step checks first and does nothing when already done.
+#
+#   --page   only what building the page needs (the wasm target and wasm-bindgen-cli), as
+#            scripts/serve.sh asks for it
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+page_only=0
+for arg in "$@"; do
+  case "${arg}" in
+    --page) page_only=1 ;;
+    *)
+      echo "setup: unknown argument '${arg}' (expected --page or nothing)" >&2
+      exit 2
+      ;;
+  esac
+done
 
 if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
   echo "setup: adding the wasm32-unknown-unknown target"
   rustup target add wasm32-unknown-unknown
 fi
 
+if [ "${page_only}" = 0 ]; then
 for component in rustfmt clippy; do
   if ! rustup component list --installed | grep -q "^${component}"; then
     echo "setup: adding ${component}"
     rustup component add "${component}"
   fi
 done
+fi
 
 # The version the workspace locks (the CLI must match the crate exactly).
 if [ ! -f Cargo.lock ]; then
@@ -34,6 +50,10 @@ if [ "${have}" != "${want}" ]; then
   # --locked can fail when the registry lacks the newest lock-file versions; the version pin is
   # what matters here.
   cargo install wasm-bindgen-cli --version "${want}" --force
+fi
+if [ "${page_only}" = 1 ]; then
+  echo "setup: ok for the page (wasm32 target, wasm-bindgen ${want})"
+  exit 0
 fi
 if ! command -v node >/dev/null 2>&1; then
   echo "setup: Node.js is required for the wasm tests (apt-get install nodejs)" >&2

@@ -1,6 +1,9 @@
 // The live demo: JavaScript owns the events and the drawing, dcbf-web (Rust → wasm) owns every
-// number of the simulation. No bundler: this module imports the wasm-bindgen output in pkg/.
-import init, { Models, Simulation, timeControlPeriodsIn } from './pkg/dcbf_web.js';
+// number of the simulation. No bundler: this module imports the wasm-bindgen output in pkg/,
+// dynamically, so that a missing or broken bundle is a message on the page, not a dead one.
+
+/// The wasm-bindgen module (`Models`, `Simulation`, `timeControlPeriodsIn`), once imported.
+let wasm = null;
 
 const NODE = 0;
 const DCBF = 1;
@@ -35,11 +38,19 @@ const MODE_TEXT = {
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
+// The smallest module that uses a 128-bit SIMD instruction (i32x4.splat): the bundle is built
+// with +simd128, which a browser without wasm SIMD refuses to compile, with a cryptic message.
+const SIMD_PROBE = new Uint8Array([
+  0, 97, 115, 109, 1, 0, 0, 0, 1, 5, 1, 96, 0, 1, 123, 3, 2, 1, 0, 10, 10, 1, 8, 0, 65, 0, 253, 17,
+  253, 98, 11,
+]);
 
 const state = {
   sim: null,
   models: null,
-  playing: params.get('paused') !== '1',
+  // Paused with ?paused=1, and by default where the visitor asked for reduced motion.
+  playing: params.has('paused') ? params.get('paused') !== '1'
+    : !matchMedia('(prefers-reduced-motion: reduce)').matches,
   lidarCar: DCBF,
   camera: { x: 0, y: 2, scale: 10 },
   drag: null,
@@ -49,6 +60,8 @@ const state = {
   relax: { seen: [], until: [], flashes: [] },
   drawn: { barrier: '', items: 0, activeItems: 0, itemRadius: NaN, enlargedDisk: false, flashing: [] },
   roundEnd: null,
+  // Whether each car touched the vehicle at the last frame (to announce a new contact once).
+  touching: [],
   frames: [],
   loadMs: NaN,
   ready: false,
@@ -70,11 +83,36 @@ async function fetchBytes(url) {
   return new Uint8Array(await r.arrayBuffer());
 }
 
+let importAttempts = 0;
+
+async function importBundle() {
+  if (!WebAssembly.validate(SIMD_PROBE)) {
+    throw new Error('this browser has no WebAssembly SIMD (128-bit), which the simulation is built ' +
+      'with; a current Chrome, Edge, Firefox or Safari (16.4 or later) has it');
+  }
+  let module;
+  // A failed module fetch stays failed for the document's lifetime, under its URL: a retry
+  // imports under a new one.
+  const attempt = importAttempts++;
+  try {
+    module = await import(attempt === 0 ? './pkg/dcbf_web.js' : `./pkg/dcbf_web.js?attempt=${attempt}`);
+  } catch (err) {
+    throw new Error(`the simulation's bundle (pkg/dcbf_web.js) did not load: ${err.message}. ` +
+      'Serve the page with scripts/serve.sh, which builds it');
+  }
+  // The wasm too: the page's preload of it, or an earlier failed fetch, must not answer again.
+  const wasmUrl = new URL(attempt === 0 ? './pkg/dcbf_web_bg.wasm' : `./pkg/dcbf_web_bg.wasm?attempt=${attempt}`, import.meta.url);
+  await module.default({ module_or_path: wasmUrl });
+  return module;
+}
+
 async function load() {
-  const [, ...bytes] = await Promise.all([init(), ...MODEL_FILES.map(fetchBytes)]);
-  state.models = new Models(...bytes);
+  $('loading').hidden = false;
+  const [module, ...bytes] = await Promise.all([wasm ?? importBundle(), ...MODEL_FILES.map(fetchBytes)]);
+  wasm = module;
+  state.models = new wasm.Models(...bytes);
   const seed = params.has('seed') ? Number(params.get('seed')) : 1;
-  state.sim = new Simulation(state.models, seed);
+  state.sim = new wasm.Simulation(state.models, seed);
   // ?barrier=disk|footprint; a bad name is the binding's error, shown, and the default stays.
   if (params.has('barrier')) {
     try {
@@ -87,9 +125,20 @@ async function load() {
   applyControls();
   snapCamera();
   resize();
+  $('loading').hidden = true;
+  $('controls').disabled = false;
   frame(performance.now());
   state.loadMs = performance.now();
   state.ready = true;
+}
+
+/// Loads, or after a failure loads again; a failure is shown with a retry.
+function start() {
+  hideError();
+  load().catch((err) => {
+    $('loading').hidden = true;
+    fail(err);
+  });
 }
 
 // ---------------------------------------------------------------- controls
@@ -157,6 +206,8 @@ function wireControls() {
     state.sim.setNoise(noiseLevel());
   });
   $('bring').addEventListener('click', bringAhead);
+  $('error-retry').addEventListener('click', retry);
+  $('error-dismiss').addEventListener('click', hideError);
   $('lidar-car').addEventListener('change', () => {
     state.lidarCar = Number($('lidar-car').value);
   });
@@ -176,6 +227,7 @@ function wireControls() {
   road.addEventListener('pointermove', pointerMove);
   road.addEventListener('pointerup', pointerUp);
   road.addEventListener('pointercancel', pointerUp);
+  road.addEventListener('keydown', roadKey);
   window.addEventListener('resize', resize);
 }
 
@@ -272,6 +324,22 @@ function pointerUp(e) {
   }
 }
 
+/// The keyboard's alternative to dragging: with the road focused, the arrows move the preceding
+/// vehicle by 1 m along the road and 0.5 m across it (Shift: five times as far).
+function roadKey(e) {
+  const moves = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, 0.5], ArrowDown: [0, -0.5] };
+  const m = moves[e.key];
+  if (!m || !state.ready) return;
+  e.preventDefault();
+  const k = e.shiftKey ? 5 : 1;
+  const [cx, cy] = state.sim.obstacle();
+  try {
+    state.sim.setObstacle(cx + k * m[0], cy + k * m[1]);
+  } catch (err) {
+    fail(err);
+  }
+}
+
 /// Puts the preceding vehicle back in the ego lane ahead of the cars (once they have passed it,
 /// or when it has run off the view).
 function bringAhead() {
@@ -309,6 +377,9 @@ function showBanner(text, seconds, info = false) {
 
 let lastFrame = null;
 
+/// Whether the drawing loop is scheduled (a failure inside a frame stops it until a retry).
+let running = false;
+
 function frame(now) {
   try {
     // rAF time stamps are frame start times: the first can precede the performance.now() of load.
@@ -324,9 +395,11 @@ function frame(now) {
     state.frames.push(now);
     while (state.frames.length > 0 && state.frames[0] < now - 1000) state.frames.shift();
   } catch (err) {
+    running = false;
     fail(err);
     return;
   }
+  running = true;
   requestAnimationFrame(frame);
 }
 
@@ -336,7 +409,10 @@ function step(dt, now) {
   if (!state.playing) return;
   sim.step(dt);
   if (sim.finished) {
-    if (state.roundEnd === null) state.roundEnd = now;
+    if (state.roundEnd === null) {
+      state.roundEnd = now;
+      announce('round over; a new start follows');
+    }
     if (now - state.roundEnd > ROUND_PAUSE * 1000) newRound(randomSeed());
   }
 }
@@ -353,7 +429,10 @@ function trackRelaxations(now) {
     r.flashes[i] ??= 0;
     r.until[i] ??= 0;
     if (fresh) {
-      if (now >= r.until[i]) r.flashes[i] += 1;
+      if (now >= r.until[i]) {
+        r.flashes[i] += 1;
+        announce(`${LABELS[i]}: QP relaxed`);
+      }
       r.until[i] = now + FLASH_MS;
     }
   }
@@ -362,12 +441,39 @@ function trackRelaxations(now) {
   if (wrap.classList.contains('relaxed') !== flashing) wrap.classList.toggle('relaxed', flashing);
 }
 
+/// Tells a screen reader about an event (the per-frame status is not announced).
+function announce(text) {
+  const a = $('announce');
+  if (a.textContent !== text) a.textContent = text;
+}
+
+/// Shows a failure in the alert (dismissible, with a retry) and keeps it in `dcbfDemo.errors`.
 function fail(err) {
-  state.errors.push(String(err && err.message ? err.message : err));
+  const text = String(err && err.message ? err.message : err);
+  state.errors.push(text);
   console.error('dcbf demo:', err);
-  const b = $('banner');
-  b.hidden = false;
-  b.textContent = `Error: ${err && err.message ? err.message : err}`;
+  $('error-text').textContent = `Error: ${text}`;
+  $('error').hidden = false;
+}
+
+function hideError() {
+  $('error').hidden = true;
+}
+
+/// Retry: before the first load, load again; after it, restart the round from its seed (the
+/// drawing loop is restarted if a failure stopped it).
+function retry() {
+  hideError();
+  if (!state.ready) {
+    start();
+    return;
+  }
+  try {
+    newRound(state.sim.seed);
+    if (!running) requestAnimationFrame(frame);
+  } catch (err) {
+    fail(err);
+  }
 }
 
 // ---------------------------------------------------------------- drawing the road
@@ -772,6 +878,8 @@ function drawStatus(now) {
       if (f[2] > 0) text += ` · <span class="unsafe">${f[2]} uncertified periods</span>`;
     }
     if (contacts[2 * i] > 0) text += ` · <span class="unsafe">touched the vehicle (${contacts[2 * i]} samples)</span>`;
+    if (contacts[2 * i + 1] > 0 && !state.touching[i]) announce(`${LABELS[i]} touched the vehicle`);
+    state.touching[i] = contacts[2 * i + 1] > 0;
     const err = sim.carError(i);
     if (err) text += ` · <span class="unsafe">stopped: ${escapeHtml(err)}</span>`;
     parts.push(`${text}</span>`);
@@ -882,10 +990,10 @@ function benchmark({ controller = 'dcbf', barrier = 'footprint', solver = 'dopri
   const walls = [];
   // One round first, unmeasured, so that the engine has compiled the hot code with its
   // optimising tier.
-  timeControlPeriodsIn(state.models, barrier, controller, solver, noise, seed, periods);
+  wasm.timeControlPeriodsIn(state.models, barrier, controller, solver, noise, seed, periods);
   for (let r = 0; r < repeats; r++) {
     const t0 = performance.now();
-    const times = timeControlPeriodsIn(state.models, barrier, controller, solver, noise, seed, periods);
+    const times = wasm.timeControlPeriodsIn(state.models, barrier, controller, solver, noise, seed, periods);
     walls.push(performance.now() - t0);
     per.push(...times);
   }
@@ -936,4 +1044,4 @@ window.dcbfDemo = Object.freeze({
 
 $('timer-note').textContent = self.crossOriginIsolated ? '' : '(0.1 ms timer here)';
 wireControls();
-load().catch(fail);
+start();

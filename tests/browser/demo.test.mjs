@@ -11,6 +11,7 @@
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
 import { copyFileSync, existsSync, mkdirSync, readFileSync, statSync, writeFileSync } from 'node:fs';
+import { createServer } from 'node:http';
 import { dirname, join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
@@ -129,6 +130,13 @@ test('the page loads and draws the road', async () => {
   console.log(`load: ready ${results.load.readyMsSinceNavigation.toFixed(0)} ms after navigation, ` +
     `wasm ${results.wasmBytes} bytes`);
   assert.deepEqual(await demo('errors'), []);
+  // Ready: the loading indicator is gone, the controls are enabled, the noise is on at 40 %.
+  assert.equal(await page.isVisible('[data-testid="loading"]'), false);
+  assert.equal(await page.isDisabled('#play'), false);
+  assert.equal(await page.isChecked('#noise-on'), true);
+  assert.equal(await demo('noise'), 0.4);
+  assert.equal(await page.getAttribute('#road', 'role'), 'img');
+  assert.equal(await page.getAttribute('#status', 'aria-live'), null, 'the per-frame status is not announced');
   // Non-blank: the road canvas holds many colours, and most pixels differ from the corner's.
   await page.waitForTimeout(100);
   const pixels = await hook(() => {
@@ -219,8 +227,93 @@ test('?barrier= picks the mode; a bad name is the binding\'s error, shown', asyn
     assert.equal(pageErrors.length, 1, JSON.stringify(pageErrors));
     assert.match(pageErrors[0], /barrier = "circle": must be "footprint" or "disk"/);
     assert.equal(await other.evaluate(() => window.dcbfDemo.barrier), 'footprint');
-    assert.match(await other.textContent('#banner'), /must be/);
+    assert.match(await other.textContent('[data-testid="error"]'), /must be/);
+    assert.equal(await other.getAttribute('[data-testid="error"]', 'role'), 'alert');
+    // Dismissible, and the page runs on in the default mode.
+    await other.click('#error-dismiss');
+    assert.equal(await other.isVisible('[data-testid="error"]'), false);
+    assert.equal(await other.isDisabled('#play'), false);
     assert.ok(errors.every((e) => /must be/.test(e)), JSON.stringify(errors));
+  } finally {
+    await other.close();
+  }
+});
+
+/// Serves www/ like scripts/serve.sh, except that pkg/ (the wasm bundle) answers 404 until
+/// `withBundle` is set: a deployment that forgot to build it.
+async function serveWithoutBundle() {
+  const types = { '.html': 'text/html', '.js': 'text/javascript', '.mjs': 'text/javascript', '.css': 'text/css',
+    '.json': 'application/json', '.wasm': 'application/wasm', '.png': 'image/png' };
+  const www = join(root, 'www');
+  const server = createServer((req, res) => {
+    const path = decodeURIComponent(new URL(req.url, 'http://x').pathname);
+    const file = join(www, path.endsWith('/') ? `${path}index.html` : path);
+    if (!file.startsWith(www) || (path.startsWith('/pkg/') && !server.withBundle) || !existsSync(file) || statSync(file).isDirectory()) {
+      res.writeHead(404).end('not found');
+      return;
+    }
+    const ext = file.slice(file.lastIndexOf('.'));
+    res.writeHead(200, { 'content-type': types[ext] ?? 'application/octet-stream' }).end(readFileSync(file));
+  });
+  server.withBundle = false;
+  await new Promise((r) => server.listen(0, '127.0.0.1', r));
+  return { server, url: `http://127.0.0.1:${server.address().port}/` };
+}
+
+test('a missing wasm bundle is a message with a retry, not a dead page; the retry loads it', async () => {
+  const { server, url: bare } = await serveWithoutBundle();
+  const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
+  const logs = [];
+  other.on('console', (m) => logs.push(`${m.type()}: ${m.text()}`));
+  other.on('pageerror', (e) => logs.push(`page error: ${e.message}`));
+  try {
+    await other.goto(new URL('?seed=1&paused=1', bare).href);
+    const alert = other.locator('[data-testid="error"]');
+    await alert.waitFor({ state: 'visible', timeout: 30_000 });
+    assert.equal(await alert.getAttribute('role'), 'alert');
+    assert.match(await alert.textContent(), /pkg\/dcbf_web\.js.*did not load/);
+    assert.equal(await other.isVisible('[data-testid="loading"]'), false);
+    assert.equal(await other.isDisabled('#play'), true, 'controls stay disabled without a simulation');
+    assert.equal(await other.evaluate(() => window.dcbfDemo.ready), false);
+    await other.screenshot({ path: join(artifacts, '00-missing-bundle.png') });
+    // The bundle appears (built meanwhile): Retry loads the page without a reload.
+    server.withBundle = true;
+    await other.click('#error-retry');
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 })
+      .catch(async (err) => {
+        const errors = await other.evaluate(() => window.dcbfDemo.errors);
+        throw new Error(`${err.message}; page errors: ${JSON.stringify(errors)}; console: ${JSON.stringify(logs)}`);
+      });
+    assert.equal(await alert.isVisible(), false);
+    assert.equal(await other.isDisabled('#play'), false);
+    assert.equal((await other.evaluate(() => window.dcbfDemo.cars)).length, 2);
+  } finally {
+    await other.close();
+    server.close();
+  }
+});
+
+test('while the bundle loads: a loading indicator, and the controls disabled', async () => {
+  const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
+  let release;
+  const held = new Promise((r) => { release = r; });
+  await other.route('**/pkg/dcbf_web_bg.wasm', async (route) => {
+    await held;
+    await route.continue();
+  });
+  try {
+    // Not until 'load': the held wasm is also the page's preload, which delays that event.
+    await other.goto(new URL('?seed=1&paused=1', url).href, { waitUntil: 'domcontentloaded' });
+    await other.locator('[data-testid="loading"]').waitFor({ state: 'visible', timeout: 10_000 });
+    assert.equal(await other.isDisabled('#play'), true);
+    assert.equal(await other.isDisabled('#barrier'), true);
+    // A click now does nothing (and throws nothing).
+    await other.click('#reset', { force: true }).catch(() => {});
+    release();
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    assert.equal(await other.isVisible('[data-testid="loading"]'), false);
+    assert.equal(await other.isDisabled('#play'), false);
+    assert.deepEqual(await other.evaluate(() => window.dcbfDemo.errors), []);
   } finally {
     await other.close();
   }
@@ -373,6 +466,21 @@ test('dragging the preceding vehicle with the mouse moves it in the simulation',
   assert.ok(Number.isFinite(out.b) && Number.isFinite(out.pose.px));
   assert.deepEqual(await demo('errors'), []);
   await shot('06-after-drop.png');
+});
+
+test('the arrow keys move the preceding vehicle when the road has the focus', async () => {
+  if (await demo('playing')) await page.click('#play');
+  const before = await demo('obstacle');
+  await page.focus('#road');
+  await page.keyboard.press('ArrowUp');
+  await page.keyboard.press('Shift+ArrowRight');
+  const after = await demo('obstacle');
+  assert.ok(Math.abs(after.x - before.x - 5) < 1e-9, JSON.stringify({ before, after }));
+  assert.ok(Math.abs(after.y - before.y - 0.5) < 1e-9, JSON.stringify({ before, after }));
+  await page.keyboard.press('Shift+ArrowLeft');
+  await page.keyboard.press('ArrowDown');
+  const back = await demo('obstacle');
+  assert.ok(Math.abs(back.x - before.x) < 1e-9 && Math.abs(back.y - before.y) < 1e-9, JSON.stringify({ before, back }));
 });
 
 test('toggling the noise changes the LiDAR', async () => {
