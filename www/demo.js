@@ -37,7 +37,12 @@ const MODE_TEXT = {
 };
 
 const $ = (id) => document.getElementById(id);
+// The page's settings from its URL: the query (?seed=…&paused=1&barrier=…) and the fragment
+// (#seed=…&noise=…&speed=…&solver=…&mode=…&ghost=…, which the page writes as they change);
+// the fragment wins.
 const params = new URLSearchParams(location.search);
+for (const [k, v] of new URLSearchParams(location.hash.slice(1))) params.set(k, v);
+if (params.has('barrier') && !params.has('mode')) params.set('mode', params.get('barrier'));
 // The smallest module that uses a 128-bit SIMD instruction (i32x4.splat): the bundle is built
 // with +simd128, which a browser without wasm SIMD refuses to compile, with a cryptic message.
 const SIMD_PROBE = new Uint8Array([
@@ -113,16 +118,18 @@ async function load() {
   state.models = new wasm.Models(...bytes);
   const seed = params.has('seed') ? Number(params.get('seed')) : 1;
   state.sim = new wasm.Simulation(state.models, seed);
-  // ?barrier=disk|footprint; a bad name is the binding's error, shown, and the default stays.
-  if (params.has('barrier')) {
+  // mode=disk|footprint; a bad name is the binding's error, shown, and the default stays.
+  if (params.has('mode')) {
     try {
-      state.sim.setBarrier(params.get('barrier'));
+      state.sim.setBarrier(params.get('mode'));
     } catch (err) {
       fail(err);
     }
   }
   $('barrier').value = state.sim.barrier;
+  controlsFromUrl();
   applyControls();
+  writeUrl();
   snapCamera();
   resize();
   $('loading').hidden = true;
@@ -142,6 +149,51 @@ function start() {
 }
 
 // ---------------------------------------------------------------- controls
+
+/// The URL's noise, speed, solver and ghost settings into the controls; a bad value is shown as
+/// an error naming it, and that control keeps its default.
+function controlsFromUrl() {
+  const bad = (key, need) => fail(new Error(`#${key}=${params.get(key)}: ${need}`));
+  if (params.has('noise')) {
+    const q = Number(params.get('noise'));
+    if (Number.isInteger(q) && q >= 0 && q <= 60) {
+      $('noise-on').checked = q > 0;
+      if (q > 0) $('noise').value = String(q);
+    } else {
+      bad('noise', 'must be a whole percent from 0 (off) to 60');
+    }
+  }
+  if (params.has('speed')) {
+    const r = document.querySelector(`input[name="speed"][value="${CSS.escape(params.get('speed'))}"]`);
+    if (r) r.checked = true;
+    else bad('speed', 'must be 1, 2 or 5');
+  }
+  if (params.has('solver')) {
+    const v = params.get('solver');
+    if (['dopri5', 'fixed'].includes(v)) $('solver').value = v;
+    else bad('solver', 'must be "dopri5" or "fixed"');
+  }
+  if (params.has('ghost')) {
+    const v = params.get('ghost');
+    if (v === '0' || v === '1') $('ghost').checked = v === '1';
+    else bad('ghost', 'must be 0 or 1');
+  }
+}
+
+/// The current settings into the URL's fragment (replacing the history entry), so that the
+/// address bar is a link to this configuration.
+function writeUrl() {
+  if (!state.sim) return;
+  const h = new URLSearchParams({
+    seed: String(state.sim.seed),
+    noise: $('noise-on').checked ? $('noise').value : '0',
+    speed: String(speed()),
+    solver: $('solver').value,
+    mode: state.sim.barrier,
+    ghost: $('ghost').checked ? '1' : '0',
+  });
+  history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
+}
 
 function noiseLevel() {
   return $('noise-on').checked ? Number($('noise').value) / 100 : 0;
@@ -169,6 +221,7 @@ function newRound(seed) {
   state.roundEnd = null;
   state.banner.until = 0;
   snapCamera();
+  writeUrl();
 }
 
 /// The barrier toggle: the dCBF car's filter is rebuilt for the chosen rows and the round
@@ -184,6 +237,7 @@ function chooseBarrier() {
   }
   state.roundEnd = null;
   snapCamera();
+  writeUrl();
   showBanner(`dCBF rows — ${MODE_TEXT[sim.barrier]}. The round restarted from its start (seed ${sim.seed}).`, 3, true);
 }
 
@@ -196,14 +250,24 @@ function wireControls() {
   $('play').addEventListener('click', togglePlay);
   $('reset').addEventListener('click', () => newRound(randomSeed()));
   for (const r of document.querySelectorAll('input[name="speed"]')) {
-    r.addEventListener('change', () => state.sim.setSpeed(speed()));
+    r.addEventListener('change', () => {
+      state.sim.setSpeed(speed());
+      writeUrl();
+    });
   }
-  $('solver').addEventListener('change', () => state.sim.setSolver($('solver').value));
+  $('solver').addEventListener('change', () => {
+    state.sim.setSolver($('solver').value);
+    writeUrl();
+  });
   $('barrier').addEventListener('change', chooseBarrier);
-  $('noise-on').addEventListener('change', () => state.sim.setNoise(noiseLevel()));
+  $('noise-on').addEventListener('change', () => {
+    state.sim.setNoise(noiseLevel());
+    writeUrl();
+  });
   $('noise').addEventListener('input', () => {
     $('noise-value').textContent = `${$('noise').value} %`;
     state.sim.setNoise(noiseLevel());
+    writeUrl();
   });
   $('bring').addEventListener('click', bringAhead);
   $('error-retry').addEventListener('click', retry);
@@ -215,6 +279,7 @@ function wireControls() {
     state.sim.setGhost($('ghost').checked);
     state.roundEnd = null;
     snapCamera();
+    writeUrl();
   });
   document.addEventListener('keydown', (e) => {
     if (e.code === 'Space' && e.target === document.body) {

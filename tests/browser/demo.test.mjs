@@ -260,6 +260,49 @@ async function serveWithoutBundle() {
   return { server, url: `http://127.0.0.1:${server.address().port}/` };
 }
 
+test('the URL fragment sets the controls and follows their changes; a bad value is named', async () => {
+  const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
+  try {
+    await other.goto(new URL('?paused=1#seed=7&noise=20&speed=2&solver=fixed&mode=disk&ghost=1', url).href);
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    const d = (p) => other.evaluate((q) => window.dcbfDemo[q], p);
+    assert.deepEqual(await d('errors'), []);
+    assert.equal(await d('seed'), 7);
+    assert.equal(await d('noise'), 0.2);
+    assert.equal(await d('speed'), 2);
+    assert.equal(await d('solver'), 'fixed');
+    assert.equal(await d('barrier'), 'disk');
+    assert.equal(await other.isChecked('#ghost'), true);
+    assert.equal(await other.inputValue('#noise'), '20');
+    // A change is written back, replacing the history entry.
+    await other.uncheck('#noise-on');
+    await other.selectOption('#solver', 'dopri5');
+    const hash = new URLSearchParams(new URL(other.url()).hash.slice(1));
+    assert.equal(hash.get('noise'), '0');
+    assert.equal(hash.get('solver'), 'dopri5');
+    assert.equal(hash.get('seed'), '7');
+    assert.equal(hash.get('mode'), 'disk');
+    // The link restores what it says.
+    await other.goto(other.url());
+    await other.reload();
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    assert.equal(await d('noise'), 0);
+    assert.equal(await d('solver'), 'dopri5');
+    // A bad value: an error naming it, the control's default kept.
+    await other.goto(new URL('?paused=1#solver=rk9&noise=70', url).href);
+    await other.reload();
+    await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    const errors = await d('errors');
+    assert.equal(errors.length, 2, JSON.stringify(errors));
+    assert.match(errors.join(' '), /#solver=rk9: must be "dopri5" or "fixed"/);
+    assert.match(errors.join(' '), /#noise=70: must be a whole percent/);
+    assert.equal(await d('solver'), 'dopri5');
+    assert.equal(await d('noise'), 0.4);
+  } finally {
+    await other.close();
+  }
+});
+
 test('a missing wasm bundle is a message with a retry, not a dead page; the retry loads it', async () => {
   const { server, url: bare } = await serveWithoutBundle();
   const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
