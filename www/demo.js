@@ -65,6 +65,9 @@ const state = {
   relax: { seen: [], until: [], flashes: [] },
   drawn: { barrier: '', items: 0, activeItems: 0, itemRadius: NaN, enlargedDisk: false, flashing: [] },
   roundEnd: null,
+  // The preceding vehicle's speed the visitor chose (slider or #vehicle=), m/s; null: each
+  // round's own.
+  vehicleSpeed: null,
   // Whether each car touched the vehicle at the last frame (to announce a new contact once).
   touching: [],
   frames: [],
@@ -173,6 +176,11 @@ function controlsFromUrl() {
     if (['dopri5', 'fixed'].includes(v)) $('solver').value = v;
     else bad('solver', 'must be "dopri5" or "fixed"');
   }
+  if (params.has('vehicle')) {
+    const v = Number(params.get('vehicle'));
+    if (params.get('vehicle') !== '' && v >= 0 && v <= 20) state.vehicleSpeed = v;
+    else bad('vehicle', 'must be a speed from 0 to 20 m/s');
+  }
   if (params.has('ghost')) {
     const v = params.get('ghost');
     if (v === '0' || v === '1') $('ghost').checked = v === '1';
@@ -192,6 +200,7 @@ function writeUrl() {
     mode: state.sim.barrier,
     ghost: $('ghost').checked ? '1' : '0',
   });
+  if (state.vehicleSpeed !== null) h.set('vehicle', String(state.vehicleSpeed));
   history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
 }
 
@@ -211,13 +220,23 @@ function applyControls() {
   sim.setSpeed(speed());
   sim.setSolver($('solver').value);
   sim.setGhost($('ghost').checked);
+  applyVehicleSpeed();
   state.lidarCar = Number($('lidar-car').value);
   $('noise-value').textContent = `${$('noise').value} %`;
   $('play').textContent = state.playing ? 'Pause' : 'Play';
 }
 
+/// The chosen vehicle speed into the simulation, or the round's own into the slider.
+function applyVehicleSpeed() {
+  if (state.vehicleSpeed !== null) state.sim.setObstacleSpeed(state.vehicleSpeed);
+  const v = state.sim.obstacle()[4];
+  $('vehicle-speed').value = String(v);
+  $('vehicle-speed-value').textContent = `${v.toFixed(1)} m/s`;
+}
+
 function newRound(seed) {
   state.sim.reset(seed);
+  applyVehicleSpeed();
   state.roundEnd = null;
   state.banner.until = 0;
   snapCamera();
@@ -267,6 +286,15 @@ function wireControls() {
   $('noise').addEventListener('input', () => {
     $('noise-value').textContent = `${$('noise').value} %`;
     state.sim.setNoise(noiseLevel());
+    writeUrl();
+  });
+  $('vehicle-speed').addEventListener('input', () => {
+    state.vehicleSpeed = Number($('vehicle-speed').value);
+    try {
+      applyVehicleSpeed();
+    } catch (err) {
+      fail(err);
+    }
     writeUrl();
   });
   $('bring').addEventListener('click', bringAhead);

@@ -263,7 +263,7 @@ async function serveWithoutBundle() {
 test('the URL fragment sets the controls and follows their changes; a bad value is named', async () => {
   const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
   try {
-    await other.goto(new URL('?paused=1#seed=7&noise=20&speed=2&solver=fixed&mode=disk&ghost=1', url).href);
+    await other.goto(new URL('?paused=1#seed=7&noise=20&speed=2&solver=fixed&mode=disk&ghost=1&vehicle=12.5', url).href);
     await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
     const d = (p) => other.evaluate((q) => window.dcbfDemo[q], p);
     assert.deepEqual(await d('errors'), []);
@@ -274,6 +274,10 @@ test('the URL fragment sets the controls and follows their changes; a bad value 
     assert.equal(await d('barrier'), 'disk');
     assert.equal(await other.isChecked('#ghost'), true);
     assert.equal(await other.inputValue('#noise'), '20');
+    assert.equal((await d('obstacle')).speed, 12.5);
+    // The vehicle-speed slider moves the vehicle's speed in the simulation.
+    await other.fill('#vehicle-speed', '6');
+    assert.equal((await d('obstacle')).speed, 6);
     // A change is written back, replacing the history entry.
     await other.uncheck('#noise-on');
     await other.selectOption('#solver', 'dopri5');
@@ -282,12 +286,14 @@ test('the URL fragment sets the controls and follows their changes; a bad value 
     assert.equal(hash.get('solver'), 'dopri5');
     assert.equal(hash.get('seed'), '7');
     assert.equal(hash.get('mode'), 'disk');
+    assert.equal(hash.get('vehicle'), '6');
     // The link restores what it says.
     await other.goto(other.url());
     await other.reload();
     await other.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
     assert.equal(await d('noise'), 0);
     assert.equal(await d('solver'), 'dopri5');
+    assert.equal((await d('obstacle')).speed, 6);
     // A bad value: an error naming it, the control's default kept.
     await other.goto(new URL('?paused=1#solver=rk9&noise=70', url).href);
     await other.reload();
