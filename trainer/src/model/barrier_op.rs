@@ -822,6 +822,62 @@ mod tests {
         (out * w).unwrap().sum(1).unwrap().to_vec1::<f64>().unwrap()
     }
 
+    /// A relaxed solve with certificate rows falls back as the filter does: the dCBF and bound
+    /// rows hard, only the certificate's loosened, whenever the dCBF and bound rows are feasible
+    /// on their own; the solution then satisfies every dCBF row exactly.
+    #[test]
+    fn relaxed_solves_keep_the_dcbf_rows_hard_like_the_filter() {
+        use dcbf_core::feasibility::Feasibility;
+        let cs = CaseStudy::default();
+        let op = BarrierOp::with_safety(cs.clone(), Safety::default());
+        let cfg = op.safety.feasibility.clone().unwrap();
+        let mut rng = Rng(5);
+        let (mut fell_back, mut common) = (0, 0);
+        for _ in 0..4000 {
+            let (y, mut p) = random_sample(&mut rng);
+            p[col::THETA_P] = rng.range(2.0, 4.0);
+            let obs = cs.obstacle(p[col::OBS_X0], p[col::OBS_Y0], p[col::OBS_VX]);
+            let f = Feasibility::new(
+                cfg.clone(),
+                op.safety.barrier.items(&cs, &[obs]),
+                cs.wheelbase,
+                cs.bounds(),
+            );
+            let x = [p[0], p[1], p[2], p[3]];
+            let gains = dcbf_core::feasibility::Gains {
+                p1: p[col::P1],
+                p2: p[col::P2],
+            };
+            p[col::LAW] = f.certify(&x, &[p[4], p[5]], p[col::T], gains).best as f64;
+            // A reference far past every row, so that the certificate's rows conflict.
+            let y = [y[0] * 20.0, y[1] * 20.0];
+            let s = op.solve_sample(&y, &p).unwrap();
+            if s.solution.status == QpStatus::Solved || s.h.len() == s.rows.len() + 2 * NU {
+                continue;
+            }
+            let n = s.rows.len();
+            if s.kinds[..n].iter().all(|&k| k == RowKind::Hard) {
+                fell_back += 1;
+                for i in 0..n {
+                    let gy: f64 = (0..NU).map(|j| s.g[i * NU + j] * s.solution.yhat[j]).sum();
+                    assert!(
+                        gy <= s.h[i] + 1e-9 * (1.0 + s.h[i].abs()),
+                        "dCBF row {i} broken by the fallback"
+                    );
+                }
+            } else {
+                common += 1;
+            }
+        }
+        eprintln!(
+            "relaxed with certificate rows: {fell_back} fell back, {common} kept the common slack"
+        );
+        assert!(
+            fell_back >= 5,
+            "only {fell_back} samples fell back: the test must exercise it"
+        );
+    }
+
     /// The gradient through a relaxed solve at a degenerate optimum of the slack's LP. The
     /// sample is one of the sequence check's stage evaluations
     /// (`dcbf_sequence_gradient_with_footprint_and_feasibility_rows`): the footprint's corners
