@@ -6,9 +6,9 @@
 #
 # The build: what it needs installed first (scripts/setup.sh --page: the wasm target and
 # wasm-bindgen-cli, once), dcbf-web in release for wasm32, then `wasm-bindgen --target web` into
-# www/pkg/ (generated, not committed). The server is Python's standard http.server; it also sends the
-# cross-origin-isolation headers, which give the page's step-time plot a 5 µs timer instead of
-# 100 µs. Any other static server works too (the page then says its timer is coarser).
+# www/pkg/ (generated, not committed; with dcbf_web.d.ts, the bindings' TypeScript types). The
+# server is Python's http.server; it also sends the cross-origin-isolation headers, which give
+# the page's step-time plot a 5 µs timer instead of 100 µs. Any other static server works too.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -40,7 +40,7 @@ if [ "${build}" = 1 ]; then
   scripts/setup.sh --page
   cargo build --release --target wasm32-unknown-unknown -p dcbf-web
   rm -rf www/pkg
-  wasm-bindgen --target web --no-typescript --remove-name-section --out-dir www/pkg \
+  wasm-bindgen --target web --remove-name-section --out-dir www/pkg \
     target/wasm32-unknown-unknown/release/dcbf_web.wasm
   size=$(wc -c <www/pkg/dcbf_web_bg.wasm)
   gz=$(gzip -9 -c www/pkg/dcbf_web_bg.wasm | wc -c)

@@ -210,6 +210,15 @@ test('the barrier toggle restarts the same start and changes what is drawn', asy
   assert.deepEqual(await demo('errors'), []);
 });
 
+test('the bundle ships TypeScript declarations of the bindings', async () => {
+  const r = await fetch(new URL('pkg/dcbf_web.d.ts', url));
+  assert.equal(r.status, 200);
+  const dts = await r.text();
+  for (const name of ['class Simulation', 'class Models', 'timeControlPeriodsIn', 'setObstacle(x: number, y: number): void']) {
+    assert.ok(dts.includes(name), `dcbf_web.d.ts lacks ${name}`);
+  }
+});
+
 test('?barrier= picks the mode; a bad name is the binding\'s error, shown', async () => {
   const other = await browser.newPage({ viewport: { width: 1000, height: 700 } });
   const errors = [];
