@@ -210,6 +210,50 @@ test('the barrier toggle restarts the same start and changes what is drawn', asy
   assert.deepEqual(await demo('errors'), []);
 });
 
+test('a phone: 390 x 844 with touch, nothing wider than the screen, captions whole, a touch drag moves the vehicle', async () => {
+  const ctx = await browser.newContext({ viewport: { width: 390, height: 844 }, hasTouch: true, isMobile: true, deviceScaleFactor: 2 });
+  const phone = await ctx.newPage();
+  try {
+    await phone.goto(new URL('?seed=1&paused=1', url).href);
+    await phone.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    const layout = await phone.evaluate(() => ({
+      scroll: document.documentElement.scrollWidth,
+      client: document.documentElement.clientWidth,
+      road: document.getElementById('road').getBoundingClientRect().toJSON(),
+      cut: [...document.querySelectorAll('.plots figcaption')].filter((f) => f.scrollWidth > f.clientWidth + 1).length,
+    }));
+    assert.ok(layout.scroll <= layout.client, JSON.stringify(layout));
+    assert.ok(layout.road.width >= 300 && layout.road.right <= layout.client, JSON.stringify(layout));
+    assert.equal(layout.cut, 0, 'a plot caption is cut off');
+    await phone.screenshot({ path: join(artifacts, '10-phone.png') });
+    // The narrow view shows less road: move the vehicle into it with the keyboard, then drag
+    // it 4 m back along the road with a real touch gesture.
+    await phone.evaluate(() => document.getElementById('road').scrollIntoView({ block: 'center' }));
+    await phone.focus('#road');
+    for (let k = 0; k < 10; k++) {
+      const o = await phone.evaluate(() => window.dcbfDemo.obstacle);
+      const c = await phone.evaluate(([x, y]) => window.dcbfDemo.toClient(x, y), [o.x, o.y]);
+      const r = await phone.evaluate(() => document.getElementById('road').getBoundingClientRect().toJSON());
+      if (c.x < r.right - 60) break;
+      await phone.keyboard.press('Shift+ArrowLeft');
+    }
+    const start = await phone.evaluate(() => window.dcbfDemo.obstacle);
+    const p0 = await phone.evaluate(([x, y]) => window.dcbfDemo.toClient(x, y), [start.x, start.y]);
+    const mpp = await phone.evaluate(() => window.dcbfDemo.metresPerPixel);
+    const cdp = await ctx.newCDPSession(phone);
+    const touch = (type, x, y) => cdp.send('Input.dispatchTouchEvent', { type, touchPoints: type === 'touchEnd' ? [] : [{ x, y }] });
+    await touch('touchStart', p0.x, p0.y);
+    for (let k = 1; k <= 5; k++) await touch('touchMove', p0.x - (k * 4) / (5 * mpp), p0.y);
+    await touch('touchEnd', 0, 0);
+    const after = await phone.evaluate(() => window.dcbfDemo.obstacle);
+    assert.ok(Math.abs(after.x - (start.x - 4)) < 0.5, JSON.stringify({ start, after }));
+    assert.ok(Math.abs(after.y - start.y) < 0.5, JSON.stringify({ start, after }));
+    assert.deepEqual(await phone.evaluate(() => window.dcbfDemo.errors), []);
+  } finally {
+    await ctx.close();
+  }
+});
+
 test('the bundle ships TypeScript declarations of the bindings', async () => {
   const r = await fetch(new URL('pkg/dcbf_web.d.ts', url));
   assert.equal(r.status, 200);
