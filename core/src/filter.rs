@@ -254,32 +254,83 @@ impl<R: RowSource> DcbfFilter<R> {
         Ok(())
     }
 
-    /// After a relaxed solve with feasibility rows: the dCBF and bound rows made hard and the
-    /// certificate's rows alone loosened, by their least common slack, when the dCBF and bound
-    /// rows are feasible on their own. Outside the certified set (a start the layer could not
-    /// certify, an obstacle dropped onto the car) the barriers are then kept as long as they can
-    /// be, while the certificate's rows still pull back toward the set; a common slack would
-    /// loosen the barriers together with a certificate that no longer holds. The status stays
-    /// [`QpStatus::Relaxed`], with the slack of the answer given.
+    /// After a relaxed solve with feasibility rows: [`fall_back_keeping_barriers`].
     fn fall_back(&mut self, y: &[f64]) -> Result<(), FilterError> {
         let nb = self.rows.n_rows();
-        self.kinds[..nb].fill(RowKind::Hard);
-        let problem = QpProblem {
+        let rows = FallbackRows {
             weights: &self.weights,
             y,
             g: &self.g,
             h: &self.h,
-            kinds: &self.kinds,
+            kinds: &mut self.kinds,
+            barriers: nb,
         };
-        match self.qp.solve(&problem, &mut self.fallback) {
-            Ok(()) => {
-                std::mem::swap(&mut self.solution, &mut self.fallback);
-                self.solution.iterations += self.fallback.iterations;
-            }
-            // The barriers and the bounds conflict: the common slack's answer stands.
-            Err(QpError::HardRowsInfeasible { .. }) => {}
-            Err(e) => return Err(e.into()),
-        }
+        fall_back_keeping_barriers(&mut self.qp, rows, &mut self.solution, &mut self.fallback)?;
         Ok(())
+    }
+}
+
+/// The QP of [`fall_back_keeping_barriers`]: its data, with the kinds to rewrite, and how many
+/// leading rows are the barriers' (dCBF) rows.
+#[derive(Debug)]
+pub struct FallbackRows<'a> {
+    /// Diagonal of `H`.
+    pub weights: &'a [f64],
+    /// The reference.
+    pub y: &'a [f64],
+    /// `G`, row-major.
+    pub g: &'a [f64],
+    /// `h`.
+    pub h: &'a [f64],
+    /// The rows' kinds: the barriers' are made hard for the fallback, and made safety rows
+    /// again if the fallback is infeasible, so that they always say how `solution` was solved.
+    pub kinds: &'a mut [RowKind],
+    /// The number of leading dCBF rows.
+    pub barriers: usize,
+}
+
+/// After a relaxed solve with feasibility rows: the dCBF and bound rows made hard and the
+/// certificate's rows alone loosened, by their least common slack, when the dCBF and bound
+/// rows are feasible on their own. Outside the certified set (a start the layer could not
+/// certify, an obstacle dropped onto the car) the barriers are then kept as long as they can
+/// be, while the certificate's rows still pull back toward the set; a common slack would
+/// loosen the barriers together with a certificate that no longer holds. The status stays
+/// [`QpStatus::Relaxed`], with the slack of the answer given. `spare` is scratch. The filter
+/// and the trainer's differentiable op both call this, so that training sees the deployed
+/// filter's answer.
+pub fn fall_back_keeping_barriers(
+    qp: &mut DenseQp,
+    rows: FallbackRows<'_>,
+    solution: &mut QpSolution,
+    spare: &mut QpSolution,
+) -> Result<(), QpError> {
+    let FallbackRows {
+        weights,
+        y,
+        g,
+        h,
+        kinds,
+        barriers,
+    } = rows;
+    kinds[..barriers].fill(RowKind::Hard);
+    let problem = QpProblem {
+        weights,
+        y,
+        g,
+        h,
+        kinds,
+    };
+    match qp.solve(&problem, spare) {
+        Ok(()) => {
+            std::mem::swap(solution, spare);
+            solution.iterations += spare.iterations;
+            Ok(())
+        }
+        // The barriers and the bounds conflict: the common slack's answer stands.
+        Err(QpError::HardRowsInfeasible { .. }) => {
+            kinds[..barriers].fill(RowKind::Safety);
+            Ok(())
+        }
+        Err(e) => Err(e),
     }
 }

@@ -37,9 +37,10 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::feasibility::{BackupLaw, Certificate, FeasibilityConfig, Found, Gains};
+use dcbf_core::filter::{fall_back_keeping_barriers, FallbackRows};
 use dcbf_core::hocbf::{BicycleItems, DcbfRow, DcbfRowGrad, HocbfParams, Item, RowSource};
 use dcbf_core::qp::{
-    backward, DenseQp, QpError, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
+    backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
 };
 use dcbf_core::safety::Safety;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -134,6 +135,8 @@ pub struct SampleSolve {
     pub kinds: Vec<RowKind>,
     /// The QP solution (`yhat` is `u̇*`).
     pub solution: QpSolution,
+    /// Scratch for the fallback's solve.
+    spare: QpSolution,
 }
 
 impl SampleSolve {
@@ -407,28 +410,20 @@ impl BarrierOp {
         };
         qp.solve(&p, &mut out.solution)
             .map_err(|e| err(format!("barrier op: QP: {e}")))?;
-        // The filter's fallback (`DcbfFilter::filter`): a relaxed solve with certificate rows is
-        // redone with the dCBF rows hard, only the certificate's loosened, where the dCBF and
-        // bound rows are feasible on their own. The kinds then say which rows the slack
-        // loosened, for the backward pass.
+        // The filter's fallback, so that the kinds say which rows the slack loosened (for the
+        // backward pass) and training sees the deployed filter's answer.
         let certificate_rows = out.h.len() - n - 2 * NU;
         if certificate_rows > 0 && out.solution.status != QpStatus::Solved {
-            out.kinds[..n].fill(RowKind::Hard);
-            let p = QpProblem {
+            let rows = FallbackRows {
                 weights: &WEIGHTS,
                 y,
                 g: &out.g,
                 h: &out.h,
-                kinds: &out.kinds,
+                kinds: &mut out.kinds,
+                barriers: n,
             };
-            let mut fallback = QpSolution::default();
-            match qp.solve(&p, &mut fallback) {
-                Ok(()) => out.solution = fallback,
-                Err(QpError::HardRowsInfeasible { .. }) => {
-                    out.kinds[..n].fill(RowKind::Safety);
-                }
-                Err(e) => return Err(err(format!("barrier op: QP: {e}"))),
-            }
+            fall_back_keeping_barriers(qp, rows, &mut out.solution, &mut out.spare)
+                .map_err(|e| err(format!("barrier op: QP: {e}")))?;
         }
         Ok(())
     }
