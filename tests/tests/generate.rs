@@ -239,11 +239,12 @@ fn footprint_starts_from_a_file_are_checked_against_the_footprint_start_set() {
         "{err}"
     );
     assert!(!out.exists());
-    // Inside the footprint's start set (beside the vehicle, at its speed) but with the centre
-    // inside the expert's enlarged disk: the expert could not keep the body out.
+    // Inside the footprint's start set (beside the vehicle, at its speed; a cruising law just
+    // faster or slower passes it) but with the centre inside the expert's enlarged disk: the
+    // expert could not keep the body out.
     fs::write(
         &path,
-        r#"{"scenarios": [{"ego": {"px": 0, "py": 5, "v": 10}, "obstacle": {"x": 0, "y": 0, "v": 10}}]}"#,
+        r#"{"scenarios": [{"ego": {"px": 0, "py": 5.3, "v": 10}, "obstacle": {"x": 0, "y": 0, "v": 10}}]}"#,
     )
     .unwrap();
     let err = format!(

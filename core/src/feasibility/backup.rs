@@ -43,8 +43,22 @@ pub enum Speed {
     Stop,
     /// This much faster than the fastest obstacle, m/s.
     AboveObstacles(f64),
-    /// Keeps the coast speed `w = v + a / k_b`: `ȧ = −k_b a`, so `v → w`.
-    Keep,
+    /// The coast speed `w = v + a / k_b` when the law is chosen, moved (up when `faster`, else
+    /// down, but not below rest) until it is at least `margin` m/s from every obstacle's speed.
+    ///
+    /// The target is fixed when the law is resolved, not re-read from the state: a law that
+    /// kept the *current* coast speed would have a certificate discontinuous at a matched speed
+    /// (a vehicle behind at the ego's limit speed catches up after an arbitrarily long time when
+    /// the ego is a hair slower, never when it is a hair faster), and no row can follow a jump.
+    /// With the margin, the limit relative velocity to every obstacle is at least `margin` (or
+    /// exactly zero for a stop beside an obstacle at rest, whatever the state), so the tail's
+    /// minimum moves continuously with the state.
+    Near {
+        /// The least difference from each obstacle's speed, m/s.
+        margin: f64,
+        /// Which way the coast speed is moved out of an obstacle's band.
+        faster: bool,
+    },
 }
 
 /// One entry of the backup library, resolved into a [`BackupLaw`] when chosen.
@@ -58,9 +72,13 @@ pub struct BackupSpec {
     pub speed: Speed,
 }
 
+/// The least difference between a cruising law's target speed and any obstacle's, m/s.
+pub const NEAR_MARGIN: f64 = 0.5;
+
 /// The default library: stop while veering gently or firmly to the left (the side the
 /// case study's disk leaves open), stop holding the current steering, and drive straight on at
-/// a speed above the obstacles' or at the current one.
+/// a speed above the obstacles', or near the current one but clear of every obstacle's (just
+/// faster or just slower).
 pub fn default_library() -> Vec<BackupSpec> {
     vec![
         BackupSpec {
@@ -84,9 +102,20 @@ pub fn default_library() -> Vec<BackupSpec> {
             speed: Speed::AboveObstacles(6.0),
         },
         BackupSpec {
-            name: "straight on, same speed",
+            name: "straight on, this speed or just faster",
             steer: Steer::To(0.0),
-            speed: Speed::Keep,
+            speed: Speed::Near {
+                margin: NEAR_MARGIN,
+                faster: true,
+            },
+        },
+        BackupSpec {
+            name: "straight on, this speed or just slower",
+            steer: Steer::To(0.0),
+            speed: Speed::Near {
+                margin: NEAR_MARGIN,
+                faster: false,
+            },
         },
     ]
 }
@@ -124,9 +153,6 @@ pub struct BackupLaw {
     /// Holds the steering angle (`δ̇ = 0`); then [`Self::delta_s`] is only the angle it had when
     /// chosen.
     pub hold_steer: bool,
-    /// Keeps the coast speed (`ȧ = −k_b a`); then [`Self::v_target`] is only the one it had when
-    /// chosen.
-    pub keep_speed: bool,
     /// Steering target `δ_s`, rad.
     pub delta_s: f64,
     /// Ramp rate `c_δ > 0`, rad/s.
@@ -162,12 +188,8 @@ impl BackupLaw {
         } else {
             -self.steer_rate * sat((u[0] - self.delta_s) / self.steer_band)
         };
-        let a_t = if self.keep_speed {
-            0.0
-        } else {
-            let ew = v + u[1] / self.lag - self.v_target;
-            -self.accel * sat(ew / self.speed_band)
-        };
+        let ew = v + u[1] / self.lag - self.v_target;
+        let a_t = -self.accel * sat(ew / self.speed_band);
         [steer, self.lag * (a_t - u[1])]
     }
 
@@ -179,7 +201,7 @@ impl BackupLaw {
 
     /// Whether its limit motion is one the certificate's tail handles: at rest, or straight.
     pub fn limit_supported(&self) -> bool {
-        (!self.keep_speed && self.v_target == 0.0) || (!self.hold_steer && self.delta_s == 0.0)
+        self.v_target == 0.0 || (!self.hold_steer && self.delta_s == 0.0)
     }
 }
 
@@ -217,11 +239,10 @@ impl BackupSpec {
             Speed::AboveObstacles(dv) => {
                 obstacles.iter().map(|o| o.vx).fold(0.0_f64, f64::max) + dv
             }
-            Speed::Keep => v + u[1] / lag,
+            Speed::Near { margin, faster } => near_speed(v + u[1] / lag, obstacles, margin, faster),
         };
         BackupLaw {
             hold_steer,
-            keep_speed: self.speed == Speed::Keep,
             delta_s,
             steer_rate,
             steer_band: tuning.steer_band,
@@ -231,6 +252,31 @@ impl BackupSpec {
             lag,
         }
     }
+}
+
+/// `w` moved up (`faster`) or down (not below 0) until it is at least `margin` from every
+/// obstacle's speed: the nearest such speed on that side. (The ego's limit velocity differs
+/// from an obstacle's velocity `c` by at least `|v_T − |c||`.)
+fn near_speed(w: f64, obstacles: &[Obstacle], margin: f64, faster: bool) -> f64 {
+    let mut v = w.max(0.0);
+    // Each pass moves `v` monotonically past one band; `obstacles.len()` passes suffice.
+    for _ in 0..=obstacles.len() {
+        let mut speeds = obstacles.iter().map(|o| o.vx.hypot(o.vy));
+        let Some(c) = speeds.find(|c| (v - c).abs() < margin) else {
+            break;
+        };
+        v = if faster {
+            c + margin
+        } else {
+            (c - margin).max(0.0)
+        };
+        if !faster && v == 0.0 {
+            // At rest the limit relative velocity to each obstacle is its own, whatever the
+            // state: the tail is continuous there even inside a band.
+            break;
+        }
+    }
+    v
 }
 
 fn sign(x: f64) -> f64 {
@@ -272,7 +318,7 @@ pub struct Rollout<S> {
     l: f64,
     x0: [S; 4],
     u0: [S; 2],
-    /// The steering and speed targets (the current ones for a law that holds them).
+    /// The steering and speed targets (the current angle for a law that holds it).
     delta_s: S,
     v_target: S,
     /// Steering: sign of the initial error, end of the ramp (band entry), error there, end.
@@ -320,11 +366,7 @@ impl<S: Real> Rollout<S> {
             S::cst(law.delta_s)
         };
         let w0 = x0[3].clone() + u0[1].clone() / law.lag;
-        let v_target = if law.keep_speed {
-            w0.clone()
-        } else {
-            S::cst(law.v_target)
-        };
+        let v_target = S::cst(law.v_target);
         let e0 = u0[0].clone() - delta_s.clone();
         let steer_sign = if law.hold_steer {
             0.0
@@ -347,11 +389,7 @@ impl<S: Real> Rollout<S> {
             t_band.clone()
         };
         let ew0 = w0 - v_target.clone();
-        let speed_sign = if law.keep_speed {
-            0.0
-        } else {
-            sign(ew0.value())
-        };
+        let speed_sign = sign(ew0.value());
         let emag = ew0.clone() * speed_sign;
         let t_speed = if emag.value() > law.speed_band {
             (emag - law.speed_band) / law.accel

@@ -29,6 +29,7 @@ pub mod dual;
 
 pub use backup::{
     default_library, BackupLaw, BackupSpec, LawTuning, Rollout, RolloutPoint, Speed, Steer,
+    NEAR_MARGIN,
 };
 pub use certificate::{
     item_scale, Boundary, Candidate, Certificate, CertificateTuning, Found, Gains, MINUS_INF,
@@ -74,6 +75,8 @@ pub struct Verdict {
     pub best: usize,
     /// Its name.
     pub name: &'static str,
+    /// The law as resolved at this state (its targets fixed; see [`Speed::Near`]).
+    pub law: Option<BackupLaw>,
     /// Its score: the smallest `h_q / S_q` over the items (`≥ 0`: certified).
     pub score: f64,
     /// The item with that smallest value.
@@ -183,6 +186,7 @@ impl Feasibility {
         let mut best = Verdict {
             best: 0,
             name: "",
+            law: None,
             score: f64::NEG_INFINITY,
             item: 0,
         };
@@ -193,6 +197,7 @@ impl Feasibility {
                 best = Verdict {
                     best: i,
                     name: spec.name,
+                    law: Some(law),
                     score,
                     item,
                 };

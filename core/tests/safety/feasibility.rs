@@ -617,3 +617,98 @@ fn no_minimum_hides_between_now_and_the_first_node() {
         "no state had a minimum just after now: the test proves nothing"
     );
 }
+
+/// The smallest `h_q / S_q` over `items` for `law` from `(x, u)` at `t = 0`.
+fn score(
+    items: &[Item],
+    law: dcbf_core::feasibility::BackupLaw,
+    x: &[f64; 4],
+    u: &[f64; 2],
+) -> f64 {
+    let cert = certificate(items, law);
+    let r = cert.rollout(x, u);
+    let mut found = vec![Vec::new(); items.len()];
+    cert.minima(&r, items, 0.0, &mut found);
+    items
+        .iter()
+        .zip(&found)
+        .map(|(item, f)| infimum(f) / item_scale(item))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// A cruising law's certificate moves continuously with the state where the ego's coast speed
+/// crosses a vehicle's behind it in the same lane. A law that kept the *current* coast speed
+/// would jump there (a hair slower, the vehicle catches up after an arbitrarily long time; a
+/// hair faster, never), and a step across the jump left the certificate's rows nothing to hold:
+/// the cause of the last relaxed QP of the footprint soak. The library's cruising laws fix their
+/// target when chosen, at least `NEAR_MARGIN` from every obstacle's speed.
+#[wasm_bindgen_test(unsupported = test)]
+fn cruising_certificates_are_continuous_at_a_matched_speed() {
+    use dcbf_core::feasibility::{Speed, NEAR_MARGIN};
+    let cs = CaseStudy::default();
+    let bounds = cs.bounds();
+    let tuning = LawTuning::default();
+    let lag = tuning.lag * bounds.gain;
+    for vx in [0.0, 4.0, 8.37395, 12.0] {
+        // The vehicle 40 m behind, its disk across the ego's lane (centre 12 m below it).
+        let o = Obstacle::new(-40.0, -2.0, vx);
+        for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+            let items = mode.items(&cs, &[o]);
+            let state = |dv: f64| ([0.0, 0.0, 0.0, vx + 0.5 + dv], [0.0, -0.5 * lag]);
+            let cruising: Vec<_> = default_library()
+                .into_iter()
+                .filter(|s| matches!(s.speed, Speed::Near { .. }))
+                .collect();
+            assert_eq!(cruising.len(), 2);
+            for spec in cruising {
+                // Chosen at a matched coast speed (v + a / k_b = vx).
+                let (x, u) = state(0.0);
+                let law = spec.resolve(&tuning, &bounds, x[3], u, &[o]);
+                let w = x[3] + u[1] / lag;
+                assert!((w - vx).abs() < 1e-12);
+                let Speed::Near { faster, .. } = spec.speed else {
+                    unreachable!()
+                };
+                let gap = law.v_target - vx;
+                if faster {
+                    assert!((gap - NEAR_MARGIN).abs() < 1e-12, "{}: {gap}", spec.name);
+                } else {
+                    assert!(
+                        (gap + NEAR_MARGIN).abs() < 1e-12 || law.v_target == 0.0,
+                        "{}: {gap}",
+                        spec.name
+                    );
+                }
+                let scores: Vec<f64> = [-1e-4, -1e-6, 0.0, 1e-6, 1e-4]
+                    .iter()
+                    .map(|&dv| {
+                        let (x, u) = state(dv);
+                        score(&items, law, &x, &u)
+                    })
+                    .collect();
+                let spread = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                    - scores.iter().cloned().fold(f64::INFINITY, f64::min);
+                assert!(
+                    spread.is_finite() && spread < 1e-3,
+                    "{mode:?} {} at vx {vx}: {scores:?}",
+                    spec.name
+                );
+            }
+            // The law the library used to have, targeting the current coast speed, jumps there.
+            if vx > 0.0 {
+                let (x, u) = state(0.0);
+                let base = default_library()[4].resolve(&tuning, &bounds, x[3], u, &[o]);
+                let keep = |dv: f64| {
+                    let (x, u) = state(dv);
+                    let law = dcbf_core::feasibility::BackupLaw {
+                        v_target: x[3] + u[1] / lag,
+                        ..base
+                    };
+                    score(&items, law, &x, &u)
+                };
+                let (below, above) = (keep(-1e-6), keep(1e-6));
+                assert!(above - below > 0.1, "{mode:?} at vx {vx}: {below} {above}");
+            }
+        }
+    }
+}

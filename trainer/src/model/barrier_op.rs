@@ -77,17 +77,22 @@ pub mod col {
     /// The backup law: its index in the feasibility layer's library, or −1 for none (constant:
     /// zero gradient).
     pub const LAW: usize = 13;
+    /// The backup law's target speed as resolved at the period's start, m/s (a cruising law's
+    /// target is fixed when it is chosen, [`dcbf_core::feasibility::Speed::Near`]; constant:
+    /// zero gradient).
+    pub const LAW_SPEED: usize = 14;
 }
 
 /// Width of the problem row.
-pub const PROBLEM_DIM: usize = 14;
+pub const PROBLEM_DIM: usize = 15;
 /// Number of differentiated columns: `w = (px, py, θ, v, δ, a, p1, p2, ϑp)` = columns `0..9`,
 /// in the order of [`DcbfRowGrad`].
 pub const N_DIFF: usize = 9;
 /// Number of controls (width of `y` and of the output).
 pub const NU: usize = 2;
 
-/// Packs one problem row from its parts (see [`col`]); `law` is the backup law's library index.
+/// Packs one problem row from its parts (see [`col`]); `law` is the backup law's library index
+/// and its target speed as resolved at the period's start.
 pub fn pack_problem(
     x: [f64; 4],
     u: [f64; 2],
@@ -95,7 +100,7 @@ pub fn pack_problem(
     theta_p: f64,
     obstacle: [f64; 3],
     t: f64,
-    law: Option<usize>,
+    law: Option<(usize, f64)>,
 ) -> [f64; PROBLEM_DIM] {
     [
         x[0],
@@ -111,7 +116,8 @@ pub fn pack_problem(
         obstacle[1],
         obstacle[2],
         t,
-        law.map_or(-1.0, |l| l as f64),
+        law.map_or(-1.0, |l| l.0 as f64),
+        law.map_or(0.0, |l| l.1),
     ]
 }
 
@@ -310,7 +316,10 @@ impl BarrierOp {
                         f.library.len()
                     ))
                 })?;
-                Some(spec.resolve(&f.laws, &self.case.bounds(), x[3], u, &[obs]))
+                let mut law = spec.resolve(&f.laws, &self.case.bounds(), x[3], u, &[obs]);
+                // The target as the filter fixed it when the period began.
+                law.v_target = problem[col::LAW_SPEED];
+                Some(law)
             }
             _ => None,
         };
@@ -843,7 +852,9 @@ mod tests {
                 p1: p[col::P1],
                 p2: p[col::P2],
             };
-            p[col::LAW] = f.certify(&x, &[p[4], p[5]], p[col::T], gains).best as f64;
+            let v = f.certify(&x, &[p[4], p[5]], p[col::T], gains);
+            p[col::LAW] = v.best as f64;
+            p[col::LAW_SPEED] = v.law.map_or(0.0, |l| l.v_target);
             // A reference far past every row, so that the certificate's rows conflict.
             let y = [y[0] * 20.0, y[1] * 20.0];
             let s = op.solve_sample(&y, &p).unwrap();
@@ -906,6 +917,7 @@ mod tests {
             3.9539530110359195e1,
             0.0,
             1.0974930047988892e1,
+            0.0,
             0.0,
             0.0,
         ];
@@ -1126,6 +1138,7 @@ mod tests {
                     continue;
                 }
                 p[col::LAW] = v.best as f64;
+                p[col::LAW_SPEED] = v.law.map_or(0.0, |l| l.v_target);
                 // Push y against the first feasibility row.
                 let s = op.solve_sample(&y, &p).unwrap();
                 let first = s.rows.len() + 2 * NU;

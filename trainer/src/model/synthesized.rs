@@ -342,13 +342,14 @@ impl TrainModel {
     }
 
     /// The backup law of each sample for a period starting at `(x, u)` among `obstacle`
-    /// `[B, 3]`: the library's best by certificate (as [`dcbf_core::feasibility::Feasibility::certify`]
-    /// chooses at a start), `−1` without a feasibility layer. A discrete choice, constant over
-    /// the period (no gradient).
+    /// `[B, 3]`, as `[B, 2]` (its library index, its target speed): the library's best by
+    /// certificate (as [`dcbf_core::feasibility::Feasibility::certify`] chooses at a start),
+    /// index `−1` without a feasibility layer. A discrete choice, constant over the period (no
+    /// gradient).
     fn laws(&self, x: &Tensor, u: &Tensor, obstacle: &Tensor) -> Result<Tensor> {
         let b = x.dims2()?.0;
         let Some(cfg) = &self.barrier.safety.feasibility else {
-            return Tensor::full(-1.0, (b, 1), &Device::Cpu)?.to_dtype(self.dtype);
+            return Tensor::full(-1.0, (b, 2), &Device::Cpu)?.to_dtype(self.dtype);
         };
         let case = &self.barrier.case;
         let (xs, us, os) = (
@@ -378,8 +379,9 @@ impl TrainModel {
             let xa = [xs[i][0], xs[i][1], xs[i][2], xs[i][3]];
             let v = f.certify(&xa, &[us[i][0], us[i][1]], 0.0, gains);
             out.push(v.best as f64);
+            out.push(v.law.map_or(0.0, |l| l.v_target));
         }
-        Tensor::from_vec(out, (b, 1), &Device::Cpu)?.to_dtype(self.dtype)
+        Tensor::from_vec(out, (b, 2), &Device::Cpu)?.to_dtype(self.dtype)
     }
 
     /// Integrates one period from the data's state and the current control `u` `[B, 2]`;
@@ -405,7 +407,7 @@ impl TrainModel {
         let laws = if gains.is_some() {
             self.laws(&input.x, u, &input.obstacle)?
         } else {
-            Tensor::full(-1.0, (b, 1), &Device::Cpu)?.to_dtype(dtype)?
+            Tensor::full(-1.0, (b, 2), &Device::Cpu)?.to_dtype(dtype)?
         };
         let mut rhs = |tau: f64, s: &Tensor| -> Result<Tensor> {
             let x = s.narrow(1, 0, 4)?;
