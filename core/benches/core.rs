@@ -1,5 +1,7 @@
 //! Benchmarks of the safety maths (release): the QP for 2 variables and 5 rows, one dCBF row with
-//! its gradients, and one 0.1 s control period of the filtered bicycle with a fixed reference.
+//! its gradients, one 0.1 s control period of the filtered bicycle with a fixed reference, one
+//! period of a random-weight network (the second period of an episode: it searches the backup
+//! library), and the mean period over whole episodes of the shipped dCBF model.
 //!
 //! `cargo bench -p dcbf-core --bench core`
 
@@ -236,5 +238,91 @@ fn model_period(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, qp, dcbf_row, period, model_period);
+/// The mean time of a control period (`Simulation::advance`: the LiDAR cast, the backup law's
+/// choice, the integration with every row) over whole 10 s episodes of the shipped dCBF model
+/// (`www/models/dcbf`, 40 % LiDAR noise) from four seeded starts: what a deployment pays per
+/// period, law searches and quiet periods together. One iteration runs the four episodes; the
+/// figure is per period.
+fn model_episode(c: &mut Criterion) {
+    use dcbf_core::hocbf::BarrierMode;
+    use dcbf_core::lidar::LidarConfig;
+    use dcbf_core::policy::Policy;
+    use dcbf_core::safety::Safety;
+    use dcbf_core::sampler::StartSampler;
+    use dcbf_core::scenario::Scenario;
+    use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+    use std::time::{Duration, Instant};
+
+    let policy = Policy::from_bytes(
+        include_bytes!("../../www/models/dcbf/model.json"),
+        include_bytes!("../../www/models/dcbf/model.safetensors"),
+    )
+    .unwrap();
+    let cs = CaseStudy::default();
+    let footprint = Safety {
+        barrier: BarrierMode::Footprint,
+        ..Safety::default()
+    };
+    // Starts inside the footprint's start set (the strictest), so that every case runs them all.
+    let scenarios: Vec<Scenario> = StartSampler {
+        safety: footprint.clone(),
+        ..StartSampler::default()
+    }
+    .sample_many(&cs, 17, 4)
+    .into_iter()
+    .map(|s| Scenario::new(s, 17))
+    .collect();
+    let paper = Safety {
+        feasibility: None,
+        ..Safety::default()
+    };
+    let mut group = c.benchmark_group("model_episode_mean_period");
+    group.sample_size(20);
+    for (method_name, method) in [
+        ("rk4_1_step", Method::Rk4 { substeps: 1 }),
+        ("dopri5", Method::Dopri5(Dopri5Options::default())),
+        ("safe_fixed", Method::SAFE_FIXED),
+    ] {
+        for (safety_name, safety) in [
+            ("paper", &paper),
+            ("disk_feasible", &Safety::default()),
+            ("footprint_feasible", &footprint),
+        ] {
+            let cfg = SimConfig {
+                case: cs.clone(),
+                lidar: LidarConfig {
+                    noise: 0.4,
+                    ..LidarConfig::default()
+                },
+                method,
+                controller: Controller::Dcbf,
+                safety: safety.clone(),
+            };
+            group.bench_function(format!("dcbf_{method_name}_{safety_name}"), |b| {
+                b.iter_custom(|iters| {
+                    let (mut spent, mut periods) = (Duration::ZERO, 0u32);
+                    for _ in 0..iters {
+                        for scenario in &scenarios {
+                            let reference = ReferenceSpec::Policy(Box::new(policy.clone()));
+                            let mut sim =
+                                Simulation::new(cfg.clone(), scenario, reference).unwrap();
+                            while !sim.done() {
+                                let start = Instant::now();
+                                sim.advance().unwrap();
+                                spent += start.elapsed();
+                                periods += 1;
+                                sim.record().unwrap();
+                            }
+                        }
+                    }
+                    // Criterion divides by `iters`; report one period.
+                    spent * iters as u32 / periods
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, qp, dcbf_row, period, model_period, model_episode);
 criterion_main!(benches);
