@@ -101,16 +101,63 @@ fn reproduce_quick_runs_the_pipeline_and_its_table_is_the_csvs() {
         .split('|')
         .map(|c| c.trim().to_string())
         .collect();
-    assert_eq!(cells[3], format!("{dcbf_min:.3}"), "Safety of the dCBF row");
+    assert_eq!(
+        cells[2], "dopri5",
+        "the first dCBF row is the adaptive solver's"
+    );
+    assert_eq!(cells[4], format!("{dcbf_min:.3}"), "Safety of the dCBF row");
     let nmpc_min = csv_min_b(&eval, "nmpc", 10);
     assert_eq!(
-        row("NMPC").split('|').nth(3).unwrap().trim(),
+        row("NMPC").split('|').nth(4).unwrap().trim(),
         format!("{nmpc_min:.3}")
     );
+    // A row per fixed-step integrator, as the paper ran it (fixed_adams: one 3/8-rule RK4
+    // step per period), the safe mode in bold (the headline fixed-step time), RK4 x 1 kept.
+    let m: serde_json::Value =
+        serde_json::from_slice(&fs::read(eval.join("metrics.json")).unwrap()).unwrap();
+    let solver = |name: &str| {
+        m["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["name"] == name)
+            .map(|r| r["solver"].as_str().unwrap().to_string())
+            .unwrap_or_else(|| panic!("no run {name}"))
+    };
+    assert_eq!(solver("dcbf-fixed_adams"), "Rk38 { substeps: 1 }");
+    assert_eq!(solver("node-fixed_adams"), "Rk38 { substeps: 1 }");
+    assert_eq!(
+        solver("dcbf-safe"),
+        "AdamsBashforthMoulton { substeps: 20 }"
+    );
+    assert_eq!(solver("dcbf-rk4x1"), "Rk4 { substeps: 1 }");
+    for (label, fixed) in [
+        (
+            "**dCBF neural ODE (dcbf)** | **`SAFE_FIXED` (ABM, 20 steps)**",
+            "dcbf-safe",
+        ),
+        (
+            "dCBF neural ODE (dcbf) | fixed_adams × 1 (one 3/8-rule RK4 step)",
+            "dcbf-fixed_adams",
+        ),
+        ("dCBF neural ODE (dcbf) | RK4 × 1", "dcbf-rk4x1"),
+        (
+            "Neural ODE (no CBF) | `SAFE_FIXED` (ABM, 20 steps)",
+            "node-safe",
+        ),
+    ] {
+        let line = table
+            .lines()
+            .find(|l| l.starts_with(&format!("| {label} |")))
+            .unwrap_or_else(|| panic!("no row {label}\n{table}"));
+        let min = csv_min_b(&eval, fixed, 10);
+        assert!(line.contains(&format!("{min:.3}")), "{line} vs {min}");
+    }
 
-    // The guarantee holds for the dCBF model however little it was trained, with both solvers.
+    // The guarantee holds for the dCBF model however little it was trained, with the adaptive
+    // solver and the safe fixed-step mode.
     assert!(dcbf_min >= -1e-3, "dCBF min b {dcbf_min}");
-    assert!(csv_min_b(&eval, "dcbf-fixed", 10) >= -1e-3);
+    assert!(csv_min_b(&eval, "dcbf-safe", 10) >= -1e-3);
     assert!(nmpc_min >= 0.0);
     // (A barely trained policy may still touch the car with a corner while `b ≥ 0`: the disk
     // covers the ego's centre, not its footprint — see the soak in the README.)
@@ -174,6 +221,34 @@ fn eval_and_reproduce_refuse_bad_input() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("--plot-scenario"), "{e}");
+    for (bad, says) in [
+        ("rk5x1", "expected safe, fixed_adams"),
+        ("rk4x0", "at least one step"),
+        ("abm", "expected safe"),
+    ] {
+        let e = Cli::try_parse_from([
+            "trainer", "eval", "--models", "m", "--out", o, "--fixed", bad,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(says), "{bad}: {e}");
+    }
+    for (list, says) in [("none,safe", "cannot be combined"), ("safe,safe", "twice")] {
+        let e = trainer(&[
+            "eval",
+            "--models",
+            "../www/models",
+            "--count",
+            "2",
+            "--fixed",
+            list,
+            "--out",
+            o,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(says), "{list}: {e}");
+    }
 
     // --export never replaces a model it did not write, unless told.
     let www = temp_dir("busy-www");
@@ -209,8 +284,8 @@ fn eval_runs_what_the_flags_ask_on_the_shipped_models() {
         "2",
         "--controllers",
         "dcbf",
-        "--solver",
-        "dopri5",
+        "--fixed",
+        "none",
         "--noise",
         "0",
         "--out",
@@ -227,7 +302,7 @@ fn eval_runs_what_the_flags_ask_on_the_shipped_models() {
         .map(|r| r["name"].as_str().unwrap())
         .collect();
     assert_eq!(runs, ["dcbf"]);
-    assert!(!out.join("episodes/dcbf-fixed").exists());
+    assert!(!out.join("episodes/dcbf-safe").exists());
     // The shipped dCBF model is safe on these starts.
     assert!(csv_min_b(&out, "dcbf", 2) >= -1e-3);
 }
@@ -246,8 +321,8 @@ fn eval_in_footprint_mode_records_it_and_reads_its_csvs_back() {
         "2",
         "--controllers",
         "node,dcbf",
-        "--solver",
-        "dopri5",
+        "--fixed",
+        "none",
         "--noise",
         "0",
         "--barrier",
@@ -310,6 +385,6 @@ fn eval_in_footprint_mode_records_it_and_reads_its_csvs_back() {
         .unwrap()
         .to_string();
     let cells: Vec<&str> = row.split('|').map(str::trim).collect();
-    assert_eq!(cells[3], format!("{:.3}", csv_min_b(&out, "dcbf", 2)));
+    assert_eq!(cells[4], format!("{:.3}", csv_min_b(&out, "dcbf", 2)));
     let _ = fs::remove_dir_all(&out);
 }

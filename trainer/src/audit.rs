@@ -53,6 +53,9 @@ pub enum SolverKind {
     Dopri5,
     /// Classic RK4, `--substeps` fixed steps per period.
     Rk4,
+    /// Kutta's 3/8-rule RK4, `--substeps` fixed steps per period: torchdiffeq's `rk4`, and
+    /// what its `fixed_adams` runs when called once per period (one step).
+    Rk38,
     /// Forward Euler, `--substeps` fixed steps per period.
     Euler,
     /// Adams–Bashforth–Moulton 4 (after torchdiffeq's fixed_adams), `--substeps` per period.
@@ -116,6 +119,7 @@ impl SolverKind {
         Ok(match self {
             SolverKind::Dopri5 => Method::Dopri5(Dopri5Options::default()),
             SolverKind::Rk4 => Method::Rk4 { substeps },
+            SolverKind::Rk38 => Method::Rk38 { substeps },
             SolverKind::Euler => Method::Euler { substeps },
             SolverKind::Abm => Method::AdamsBashforthMoulton { substeps },
         })

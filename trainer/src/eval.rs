@@ -14,10 +14,11 @@ use crate::scenarios::sample_with;
 use crate::simulate::{
     episode_path, feasibility_name, run_one, ControllerKind, EpisodeEntry, ReferenceArg, Source,
 };
-use crate::{SafetyArgs, SolverKind};
+use crate::SafetyArgs;
 use anyhow::{bail, Context};
 use clap::Args;
 use dcbf_core::geometry::Rect;
+use dcbf_core::integrator::Method;
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::{EgoShape, EpisodeMetrics, Sample, SetMetrics};
 use dcbf_core::nmpc::NmpcConfig;
@@ -58,16 +59,18 @@ pub struct EvalArgs {
         default_value = "nmpc,node,dcbf"
     )]
     pub controllers: Vec<ControllerKind>,
-    /// The fixed-step solver the learned controllers also run with.
-    #[arg(long, value_enum, default_value = "rk4")]
-    pub fixed: SolverKind,
-    /// `--solver`: `dopri5` runs the learned controllers with the adaptive solver
-    /// only; a fixed-step solver (rk4, abm, euler) is taken as --fixed. Without it, both run.
-    #[arg(long, value_enum)]
-    pub solver: Option<SolverKind>,
-    /// Its steps per 0.1 s period.
-    #[arg(long, default_value_t = 1)]
-    pub fixed_substeps: usize,
+    /// The fixed-step integrators the learned controllers also run with, comma-separated:
+    /// `safe` (`SAFE_FIXED`: ABM, 20 steps per period, the fixed-step mode that keeps the
+    /// guarantee), `fixed_adams` (what torchdiffeq's `fixed_adams` does when called once per
+    /// period, as the paper ran it: one 3/8-rule RK4 step), or `<rk4|rk38|abm|euler>x<N>` (N
+    /// steps per period, e.g. `rk4x1`); `none` for the adaptive solver alone.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "safe,fixed_adams,rk4x1",
+        value_parser = FixedSolver::parse
+    )]
+    pub fixed: Vec<FixedSolver>,
     /// The dCBF's barrier mode and feasibility rows (the neural ODE and the NMPC do not use
     /// them); the scenarios are checked against, or sampled inside, its start set, and in
     /// footprint mode every CSV gets a b_footprint column.
@@ -84,11 +87,71 @@ pub struct EvalArgs {
     pub force: bool,
 }
 
+/// A fixed-step integrator of the table (see [`EvalArgs::fixed`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FixedSolver {
+    /// Its name: the suffix of the run's folder under `episodes/` (`dcbf-safe`).
+    pub name: String,
+    /// The method (`None` for `none`: no fixed-step run).
+    pub method: Option<Method>,
+}
+
+impl FixedSolver {
+    /// Parses `safe`, `fixed_adams`, `none` or `<rk4|rk38|abm|euler>x<N>`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let method = match s {
+            "none" => None,
+            "safe" => Some(Method::SAFE_FIXED),
+            "fixed_adams" => Some(Method::Rk38 { substeps: 1 }),
+            _ => {
+                let bad = || {
+                    format!(
+                        "{s:?}: expected safe, fixed_adams, none or <rk4|rk38|abm|euler>x<steps> (e.g. rk4x1)"
+                    )
+                };
+                let (kind, n) = s.split_once('x').ok_or_else(bad)?;
+                let n: usize = n.parse().map_err(|_| bad())?;
+                if n == 0 {
+                    return Err(format!("{s:?}: at least one step per period"));
+                }
+                Some(match kind {
+                    "rk4" => Method::Rk4 { substeps: n },
+                    "rk38" => Method::Rk38 { substeps: n },
+                    "abm" => Method::AdamsBashforthMoulton { substeps: n },
+                    "euler" => Method::Euler { substeps: n },
+                    _ => return Err(bad()),
+                })
+            }
+        };
+        Ok(Self {
+            name: s.to_string(),
+            method,
+        })
+    }
+
+    /// How the table names it.
+    pub fn label(name: &str) -> String {
+        match name {
+            "safe" => "`SAFE_FIXED` (ABM, 20 steps)".into(),
+            "fixed_adams" => "fixed_adams × 1 (one 3/8-rule RK4 step)".into(),
+            other => match other.split_once('x') {
+                Some((kind, n)) => format!("{} × {n}", kind.to_uppercase()),
+                None => other.into(),
+            },
+        }
+    }
+}
+
 /// One run: a controller with a solver.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunRecord {
-    /// Folder name under `episodes/`: `nmpc`, `node`, `dcbf`, `node-fixed`, `dcbf-fixed`.
+    /// Folder name under `episodes/`: `nmpc`, `node`, `dcbf` (adaptive), `node-<fixed>`,
+    /// `dcbf-<fixed>` (e.g. `dcbf-safe`).
     pub name: String,
+    /// The fixed-step integrator's name ([`FixedSolver::name`]); absent for the adaptive
+    /// solver and the NMPC.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fixed: Option<String>,
     /// The controller.
     pub controller: String,
     /// The integrator.
@@ -124,6 +187,8 @@ pub struct EvalFile {
 pub struct TableRow {
     /// Run name.
     pub name: String,
+    /// The fixed-step integrator's name, `None` for the adaptive solver (and the NMPC).
+    pub fixed: Option<String>,
     /// Conser.: mean of per-episode min `b`.
     pub conser_mean: f64,
     /// Its standard deviation.
@@ -245,6 +310,7 @@ pub fn table_rows(dir: &Path) -> anyhow::Result<(EvalFile, Vec<TableRow>)> {
         });
         rows.push(TableRow {
             name: run.name.clone(),
+            fixed: run.fixed.clone(),
             conser_mean: set.conser_mean,
             conser_std: set.conser_std,
             safety: set.safety,
@@ -268,19 +334,20 @@ fn us(v: Option<f64>) -> String {
     }
 }
 
-fn method_label(name: &str) -> &'static str {
-    match name {
+fn method_label(controller: &str) -> &'static str {
+    match controller {
         "nmpc" => "NMPC (dcbf SQP + clarabel)",
-        "node" | "node-fixed" => "Neural ODE (no CBF)",
-        "dcbf" | "dcbf-fixed" => "dCBF neural ODE (dcbf)",
+        "node" => "Neural ODE (no CBF)",
+        "dcbf" => "dCBF neural ODE (dcbf)",
         _ => "?",
     }
 }
 
-/// `table.md` of an evaluation folder, recomputed from its CSVs and `metrics.json`.
+/// `table.md` of an evaluation folder, recomputed from its CSVs and `metrics.json`: one row per
+/// controller and integrator, the dCBF's `SAFE_FIXED` row in bold (the headline fixed-step
+/// time: the fixed-step mode that keeps the guarantee).
 pub fn table_from_dir(dir: &Path) -> anyhow::Result<String> {
     let (file, rows) = table_rows(dir)?;
-    let find = |n: &str| rows.iter().find(|r| r.name == n);
     let mut t = String::new();
     let rows_note = match (&file.barrier, &file.feasibility) {
         (Some(b), Some(f)) => format!(
@@ -295,51 +362,53 @@ pub fn table_from_dir(dir: &Path) -> anyhow::Result<String> {
     };
     let _ = writeln!(
         t,
-        "Closed loop on {} scenarios ({}), LiDAR noise {:.0} %. Conser. = mean ± std of the per-episode minimum of b over every 0.01 s sample (m², ≥ 0 and ↓); Safety = the minimum over episodes (m², ≥ 0). Adaptive = dopri5 (rtol 1e-4, atol 1e-6); fixed = {}. Times are native, per 0.1 s control step (median; p99 in its column).{rows_note}\n",
+        "Closed loop on {} scenarios ({}), LiDAR noise {:.0} %. Conser. = mean ± std of the per-episode minimum of b over every 0.01 s sample (m², ≥ 0 and ↓); Safety = the minimum over episodes (m², ≥ 0). Integrators: dopri5 (adaptive, rtol 1e-4, atol 1e-6); `SAFE_FIXED` = Adams–Bashforth–Moulton, 20 steps of 5 ms per period (with the feasibility rows, a period whose steps relaxed a QP is redone on a finer grid); fixed_adams × 1 = what torchdiffeq's fixed_adams does when called once per 0.1 s period, as the paper ran it (one Kutta 3/8-rule RK4 step); RK4 × N = classical RK4, N steps per period (× 1 is the cautionary row: one step per period lets an adversary take b below zero, see the README's audit). Times are native, per 0.1 s control step (median and p99).{rows_note}\n",
         file.count,
         file.scenarios,
         file.noise * 100.0,
-        file.runs
-            .iter()
-            .find(|r| r.name.ends_with("-fixed"))
-            .map_or("—".to_string(), |r| r.solver.clone()),
     );
-    t.push_str("| method | Conser. (m²) | Safety (m²) | time per step adaptive / fixed | Safety, fixed step (m²) | collisions (adaptive / fixed) | QP relaxations (episodes) | overtakes | mean deviation from NMPC (m) | p99 step adaptive / fixed |\n");
+    t.push_str("| method | integrator | Conser. (m²) | Safety (m²) | collisions | QP relaxations (episodes) | overtakes | mean deviation from NMPC (m) | time per step | p99 step |\n");
     t.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
     for base in ["nmpc", "node", "dcbf"] {
-        let Some(a) = find(base) else { continue };
-        let f = find(&format!("{base}-fixed"));
-        let _ = writeln!(
-            t,
-            "| {} | {:.2} ± {:.2} | {:.3} | {} / {} | {} | {} / {} | {} | {}/{} | {} | {} / {} |",
-            method_label(base),
-            a.conser_mean,
-            a.conser_std,
-            a.safety,
-            us(a.step_median),
-            f.map_or("—".into(), |f| us(f.step_median)),
-            f.map_or("—".into(), |f| format!("{:.3}", f.safety)),
-            a.collisions,
-            f.map_or("—".into(), |f| f.collisions.to_string()),
-            if base == "dcbf" {
-                format!("{} / {}", a.relaxed, f.map_or(0, |f| f.relaxed))
+        let runs = file
+            .runs
+            .iter()
+            .zip(&rows)
+            .filter(|(r, _)| r.controller == base);
+        for (run, row) in runs {
+            let integrator = match (&run.fixed, base) {
+                (_, "nmpc") => "SQP, N = 20".to_string(),
+                (None, _) => "dopri5".to_string(),
+                (Some(f), _) => FixedSolver::label(f),
+            };
+            let bold = base == "dcbf" && run.fixed.as_deref() == Some("safe");
+            let cells = [
+                method_label(base).to_string(),
+                integrator,
+                format!("{:.2} ± {:.2}", row.conser_mean, row.conser_std),
+                format!("{:.3}", row.safety),
+                row.collisions.to_string(),
+                if base == "dcbf" {
+                    row.relaxed.to_string()
+                } else {
+                    "—".into()
+                },
+                format!("{}/{}", row.overtakes, row.episodes),
+                row.deviation.map_or("—".into(), |d| format!("{d:.2}")),
+                us(row.step_median),
+                us(row.step_p99),
+            ];
+            let cells: Vec<String> = if bold {
+                cells.into_iter().map(|c| format!("**{c}**")).collect()
             } else {
-                "—".into()
-            },
-            a.overtakes,
-            a.episodes,
-            a.deviation.map_or("—".into(), |d| format!("{d:.2}")),
-            us(a.step_p99),
-            f.map_or("—".into(), |f| us(f.step_p99)),
-        );
+                cells.into()
+            };
+            let _ = writeln!(t, "| {} |", cells.join(" | "));
+        }
     }
-    t.push_str("| *paper: NMPC (fmincon)* | *4.8* | *4.8* | *1.235 s* | | | | | | |\n");
-    t.push_str(
-        "| *paper: Neural ODE* | *−42.4 ± 4.0* | *−51.6* | *0.007 / 0.001 s* | | | | | | |\n",
-    );
-    t.push_str(
-        "| *paper: dCBF neural ODE* | *1.3 ± 0.2* | *0.7* | *0.038 / 0.006 s* | | | | | | |\n",
-    );
+    t.push_str("| *paper: NMPC (fmincon)* | | *4.8* | *4.8* | | | | | *1.235 s* | |\n");
+    t.push_str("| *paper: Neural ODE* | *dopri5 / fixed_adams × 1* | *−42.4 ± 4.0* | *−51.6* | | | | | *0.007 / 0.001 s* | |\n");
+    t.push_str("| *paper: dCBF neural ODE* | *dopri5 / fixed_adams × 1* | *1.3 ± 0.2* | *0.7* | | | | | *0.038 / 0.006 s* | |\n");
     Ok(t)
 }
 
@@ -379,10 +448,7 @@ fn scenarios_of(
 /// The fig. 3 / fig. 4 plots of one scenario and the histogram of the minima.
 fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Result<()> {
     let case = CaseStudy::default();
-    let adaptive: Vec<&RunRecord> = runs
-        .iter()
-        .filter(|r| !r.name.ends_with("-fixed"))
-        .collect();
+    let adaptive: Vec<&RunRecord> = runs.iter().filter(|r| r.fixed.is_none()).collect();
     let csvs: Vec<(String, Vec<Row>)> = adaptive
         .iter()
         .map(|r| {
@@ -608,14 +674,19 @@ pub fn run_with_notes(
             scenarios.len()
         );
     }
-    let (fixed_kind, with_fixed) = match args.solver {
-        None => (args.fixed, true),
-        Some(SolverKind::Dopri5) => (args.fixed, false),
-        Some(k) => (k, true),
-    };
-    let fixed = fixed_kind.method(args.fixed_substeps)?;
+    let mut fixed: Vec<(String, Method)> = Vec::new();
+    for f in &args.fixed {
+        match f.method {
+            None if args.fixed.len() > 1 => bail!("--fixed none cannot be combined with others"),
+            None => {}
+            Some(m) if fixed.iter().any(|(n, _)| *n == f.name) => {
+                bail!("--fixed lists {} twice ({m:?})", f.name)
+            }
+            Some(m) => fixed.push((f.name.clone(), m)),
+        }
+    }
     // Every model is checked before anything is written.
-    let mut plan: Vec<(String, ControllerKind, SimConfig, Source)> = Vec::new();
+    let mut plan: Vec<(String, Option<String>, ControllerKind, SimConfig, Source)> = Vec::new();
     let lidar = LidarConfig {
         noise: args.noise,
         ..LidarConfig::default()
@@ -633,9 +704,11 @@ pub fn run_with_notes(
                 ReferenceArg::Model(args.models.join("dcbf")),
             ),
         };
-        let mut methods = vec![(c.name().to_string(), adaptive)];
-        if c != ControllerKind::Nmpc && with_fixed {
-            methods.push((format!("{}-fixed", c.name()), fixed));
+        let mut methods = vec![(c.name().to_string(), None, adaptive)];
+        if c != ControllerKind::Nmpc {
+            for (f, m) in &fixed {
+                methods.push((format!("{}-{f}", c.name()), Some(f.clone()), *m));
+            }
         }
         let source = Source::load(&reference)?;
         if let (ControllerKind::Dcbf, ReferenceArg::Model(dir)) = (c, &reference) {
@@ -645,7 +718,7 @@ pub fn run_with_notes(
                 writeln!(notes, "{note}")?;
             }
         }
-        for (name, method) in methods {
+        for (name, fixed, method) in methods {
             // Every run gets the safety setting so that its CSVs have the same columns; only
             // the dCBF's controller uses the rows.
             let cfg = SimConfig {
@@ -655,7 +728,7 @@ pub fn run_with_notes(
                 controller: controller.clone(),
                 safety: safety.clone(),
             };
-            plan.push((name, c, cfg, source.clone()));
+            plan.push((name, fixed, c, cfg, source.clone()));
         }
     }
     prepare_output_dir(&args.out, args.force)?;
@@ -668,7 +741,7 @@ pub fn run_with_notes(
     );
     // Serial on purpose: the step times are the table's, and must not share the cores.
     let mut runs = Vec::with_capacity(plan.len());
-    for (name, c, cfg, src) in &plan {
+    for (name, fixed, c, cfg, src) in &plan {
         bar.set_message(name.clone());
         let mut episodes = Vec::with_capacity(scenarios.len());
         let mut times = Vec::new();
@@ -687,6 +760,7 @@ pub fn run_with_notes(
         let per: Vec<EpisodeMetrics> = episodes.iter().map(|e| e.metrics.clone()).collect();
         runs.push(RunRecord {
             name: name.clone(),
+            fixed: fixed.clone(),
             controller: c.name().to_string(),
             solver: format!("{:?}", cfg.method),
             summary: SetMetrics::from_episodes(&per, &times),

@@ -1,10 +1,10 @@
 //! `trainer reproduce`: generate → train (both models) → eval → export, in one command.
 
-use crate::eval::EvalArgs;
+use crate::eval::{EvalArgs, FixedSolver};
 use crate::files::{prepare_output_dir, read, write_atomic};
 use crate::simulate::ControllerKind;
 use crate::train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
-use crate::{BarrierArg, FeasibilityArg, GenerateArgs, SafetyArgs, SolverKind};
+use crate::{BarrierArg, FeasibilityArg, GenerateArgs, SafetyArgs};
 use anyhow::bail;
 use clap::Args;
 use std::fmt::Write as _;
@@ -190,9 +190,10 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             ControllerKind::Node,
             ControllerKind::Dcbf,
         ],
-        fixed: SolverKind::Rk4,
-        solver: None,
-        fixed_substeps: 1,
+        fixed: ["safe", "fixed_adams", "rk4x1"]
+            .iter()
+            .map(|f| FixedSolver::parse(f).map_err(anyhow::Error::msg))
+            .collect::<anyhow::Result<_>>()?,
         safety: SafetyArgs {
             barrier: BarrierArg::Disk,
             feasibility: args.feasibility,

@@ -130,6 +130,7 @@ impl Integrator {
         let ws = match method {
             Method::Dopri5(_) => Workspace::new(Tableau::dopri5().stages() - 1, 5, 0),
             Method::Rk4 { .. } => Workspace::new(Tableau::rk4().stages() - 1, 0, 0),
+            Method::Rk38 { .. } => Workspace::new(Tableau::rk38().stages() - 1, 0, 0),
             Method::Euler { .. } => Workspace::new(Tableau::euler().stages() - 1, 0, 0),
             Method::AdamsBashforthMoulton { .. } => {
                 Workspace::new(Tableau::rk4().stages() - 1, 0, 4)
@@ -270,6 +271,7 @@ impl Integrator {
         let ws = &mut self.ws;
         let (tab, interpolation, substeps) = match self.method {
             Method::Rk4 { substeps } => (Tableau::rk4(), fixed::Interpolation::Hermite, substeps),
+            Method::Rk38 { substeps } => (Tableau::rk38(), fixed::Interpolation::Hermite, substeps),
             Method::Euler { substeps } => {
                 (Tableau::euler(), fixed::Interpolation::Linear, substeps)
             }

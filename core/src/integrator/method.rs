@@ -15,9 +15,10 @@ use super::options::Dopri5Options;
 /// follow the backup law's fast steering transient), and at 10 sub-steps the
 /// integration error carried it below the rows' floor often enough that a QP
 /// relaxed in 15 of the soak's 10,080 fixed-step episodes (both barrier modes;
-/// 3 at 20 sub-steps, all in footprint mode, and 1 once the closed loop redoes a
+/// 3 at 20 sub-steps, all in footprint mode, 1 once the closed loop redoes a
 /// period with a relaxed step on a finer grid, see
-/// [`crate::safety::Safety::integrator`]). `trainer audit --solver abm --substeps N`
+/// [`crate::safety::Safety::integrator`], and 0 once the cruising backup laws fixed
+/// their target speed away from the vehicles'). `trainer audit --solver abm --substeps N`
 /// measures the trade-off for any `N`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Method {
@@ -25,6 +26,14 @@ pub enum Method {
     Dopri5(Dopri5Options),
     /// Classical RK4 with `substeps` equal steps; cubic Hermite dense output.
     Rk4 {
+        /// Number of equal steps per call, ≥ 1.
+        substeps: usize,
+    },
+    /// Kutta's 3/8-rule RK4 with `substeps` equal steps; cubic Hermite dense output.
+    /// With one step per 0.1 s period this is what torchdiffeq's `fixed_adams` does when
+    /// called once per period (see [`Method::AdamsBashforthMoulton`]): the paper's
+    /// fixed-step setting as it ran.
+    Rk38 {
         /// Number of equal steps per call, ≥ 1.
         substeps: usize,
     },
@@ -47,7 +56,8 @@ pub enum Method {
     /// the order the history allows (up to 11) and iterates the Adams–Moulton
     /// corrector up to 4 times until it converges to `rtol`/`atol`. Called once per
     /// 0.1 s period with the period's two ends as its grid, `fixed_adams` is therefore
-    /// exactly one 3/8-rule RK4 step per period. Here the order stays 4, the corrector
+    /// exactly one 3/8-rule RK4 step per period, which is [`Method::Rk38`] with one
+    /// step (`trainer eval`'s `fixed_adams` row). Here the order stays 4, the corrector
     /// is applied once, and `substeps ≤ 3` takes only classical RK4 steps.
     AdamsBashforthMoulton {
         /// Number of equal steps per call, ≥ 1.
@@ -66,6 +76,7 @@ impl Method {
         match self {
             Self::Dopri5(options) => options.validate(),
             Self::Rk4 { substeps }
+            | Self::Rk38 { substeps }
             | Self::Euler { substeps }
             | Self::AdamsBashforthMoulton { substeps } => {
                 if *substeps == 0 {

@@ -16,6 +16,9 @@
 //! - [`Method::Rk4`]: the classical 4th-order Runge–Kutta method with a fixed
 //!   number of equal steps (Kutta 1901; HNW I, §II.1), dense output
 //!   by cubic Hermite interpolation (HNW I, §II.6).
+//! - [`Method::Rk38`]: Kutta's 3/8-rule 4th-order method, fixed steps (Kutta
+//!   1901; HNW I, §II.1): torchdiffeq's `rk4`, and its `fixed_adams` at one step per
+//!   call; dense output by cubic Hermite.
 //! - [`Method::Euler`]: the explicit Euler method with fixed steps, linear
 //!   interpolation between steps.
 //! - [`Method::AdamsBashforthMoulton`]: 4th-order Adams–Bashforth predictor

@@ -68,6 +68,23 @@ impl Tableau {
         }
     }
 
+    /// Kutta's 3/8 rule, the other 4th-order, 4-stage method of Kutta's paper: what
+    /// torchdiffeq's `rk4` runs (`rk4_alt_step_func`), and so what its `fixed_adams` takes for
+    /// a step while its history is short (one step per `odeint` call on a period's two ends).
+    /// W. Kutta, Z. Math. Phys. 46 (1901) 435–453; HNW I, §II.1, Table 1.2.
+    pub fn rk38() -> Self {
+        Self {
+            name: "rk38",
+            order: 4,
+            c: &[0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0],
+            a: &[&[], &[1.0 / 3.0], &[-1.0 / 3.0, 1.0], &[1.0, -1.0, 1.0]],
+            b: &[1.0 / 8.0, 3.0 / 8.0, 3.0 / 8.0, 1.0 / 8.0],
+            e: None,
+            d: None,
+            fsal: false,
+        }
+    }
+
     /// The classical 4th-order Runge–Kutta method.
     /// W. Kutta, Z. Math. Phys. 46 (1901) 435–453; HNW I, §II.1.
     pub fn rk4() -> Self {

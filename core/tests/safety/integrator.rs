@@ -179,7 +179,7 @@ fn oscillator_error(y: &[f64], t: f64) -> f64 {
 fn observed_orders_of_fixed_step_methods() {
     let t1 = 2.0;
     type Case = (&'static str, fn(usize) -> Method, &'static [usize], f64);
-    let cases: [Case; 3] = [
+    let cases: [Case; 4] = [
         (
             "euler",
             |n| Method::Euler { substeps: n },
@@ -189,6 +189,12 @@ fn observed_orders_of_fixed_step_methods() {
         (
             "rk4",
             |n| Method::Rk4 { substeps: n },
+            &[10, 20, 40, 80],
+            4.0,
+        ),
+        (
+            "rk38",
+            |n| Method::Rk38 { substeps: n },
             &[10, 20, 40, 80],
             4.0,
         ),
