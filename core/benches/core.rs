@@ -169,9 +169,48 @@ fn period(c: &mut Criterion) {
 /// same run: the paper's QP (`paper`: the disk's row and the bound rows), with the feasibility
 /// layer (`disk_feasible`) and with the footprint's rows and the feasibility layer
 /// (`footprint_feasible`).
+/// The dCBF model's cases of the period benches: `dcbf_<integrator>_<safety>` for RK4 one step,
+/// dopri5 and `SAFE_FIXED`, each with the paper's QP, the disk with the feasibility layer and the
+/// footprint with it.
+fn dcbf_cases() -> Vec<(String, Method, dcbf_core::safety::Safety)> {
+    use dcbf_core::hocbf::BarrierMode;
+    use dcbf_core::safety::Safety;
+    let safeties = [
+        (
+            "paper",
+            Safety {
+                feasibility: None,
+                ..Safety::default()
+            },
+        ),
+        ("disk_feasible", Safety::default()),
+        (
+            "footprint_feasible",
+            Safety {
+                barrier: BarrierMode::Footprint,
+                ..Safety::default()
+            },
+        ),
+    ];
+    let mut cases = Vec::new();
+    for (method_name, method) in [
+        ("rk4_1_step", Method::Rk4 { substeps: 1 }),
+        ("dopri5", Method::Dopri5(Dopri5Options::default())),
+        ("safe_fixed", Method::SAFE_FIXED),
+    ] {
+        for (safety_name, safety) in &safeties {
+            cases.push((
+                format!("dcbf_{method_name}_{safety_name}"),
+                method,
+                safety.clone(),
+            ));
+        }
+    }
+    cases
+}
+
 fn model_period(c: &mut Criterion) {
     use criterion::BatchSize;
-    use dcbf_core::hocbf::BarrierMode;
     use dcbf_core::lidar::LidarConfig;
     use dcbf_core::policy::{Kind, ModelConfig, Policy};
     use dcbf_core::safety::Safety;
@@ -186,25 +225,10 @@ fn model_period(c: &mut Criterion) {
         feasibility: None,
         ..Safety::default()
     };
-    let footprint = Safety {
-        barrier: BarrierMode::Footprint,
-        ..Safety::default()
-    };
-    let mut cases = Vec::new();
-    for (method_name, method) in [
-        ("rk4_1_step", Method::Rk4 { substeps: 1 }),
-        ("dopri5", Method::Dopri5(Dopri5Options::default())),
-        ("safe_fixed", Method::SAFE_FIXED),
-    ] {
-        for (safety_name, safety) in [
-            ("paper", &paper),
-            ("disk_feasible", &Safety::default()),
-            ("footprint_feasible", &footprint),
-        ] {
-            let name = format!("dcbf_{method_name}_{safety_name}");
-            cases.push((name, Controller::Dcbf, method, safety.clone()));
-        }
-    }
+    let mut cases: Vec<_> = dcbf_cases()
+        .into_iter()
+        .map(|(name, method, safety)| (name, Controller::Dcbf, method, safety))
+        .collect();
     for (name, method) in [
         ("node_rk4_1_step", Method::Rk4 { substeps: 1 }),
         ("node_dopri5", Method::Dopri5(Dopri5Options::default())),
@@ -272,54 +296,39 @@ fn model_episode(c: &mut Criterion) {
     .into_iter()
     .map(|s| Scenario::new(s, 17))
     .collect();
-    let paper = Safety {
-        feasibility: None,
-        ..Safety::default()
-    };
     let mut group = c.benchmark_group("model_episode_mean_period");
     group.sample_size(20);
-    for (method_name, method) in [
-        ("rk4_1_step", Method::Rk4 { substeps: 1 }),
-        ("dopri5", Method::Dopri5(Dopri5Options::default())),
-        ("safe_fixed", Method::SAFE_FIXED),
-    ] {
-        for (safety_name, safety) in [
-            ("paper", &paper),
-            ("disk_feasible", &Safety::default()),
-            ("footprint_feasible", &footprint),
-        ] {
-            let cfg = SimConfig {
-                case: cs.clone(),
-                lidar: LidarConfig {
-                    noise: 0.4,
-                    ..LidarConfig::default()
-                },
-                method,
-                controller: Controller::Dcbf,
-                safety: safety.clone(),
-            };
-            group.bench_function(format!("dcbf_{method_name}_{safety_name}"), |b| {
-                b.iter_custom(|iters| {
-                    let (mut spent, mut periods) = (Duration::ZERO, 0u32);
-                    for _ in 0..iters {
-                        for scenario in &scenarios {
-                            let reference = ReferenceSpec::Policy(Box::new(policy.clone()));
-                            let mut sim =
-                                Simulation::new(cfg.clone(), scenario, reference).unwrap();
-                            while !sim.done() {
-                                let start = Instant::now();
-                                sim.advance().unwrap();
-                                spent += start.elapsed();
-                                periods += 1;
-                                sim.record().unwrap();
-                            }
+    for (name, method, safety) in dcbf_cases() {
+        let cfg = SimConfig {
+            case: cs.clone(),
+            lidar: LidarConfig {
+                noise: 0.4,
+                ..LidarConfig::default()
+            },
+            method,
+            controller: Controller::Dcbf,
+            safety,
+        };
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                let (mut spent, mut periods) = (Duration::ZERO, 0u32);
+                for _ in 0..iters {
+                    for scenario in &scenarios {
+                        let reference = ReferenceSpec::Policy(Box::new(policy.clone()));
+                        let mut sim = Simulation::new(cfg.clone(), scenario, reference).unwrap();
+                        while !sim.done() {
+                            let start = Instant::now();
+                            sim.advance().unwrap();
+                            spent += start.elapsed();
+                            periods += 1;
+                            sim.record().unwrap();
                         }
                     }
-                    // Criterion divides by `iters`; report one period.
-                    spent * iters as u32 / periods
-                })
-            });
-        }
+                }
+                // Criterion divides by `iters`; report one period.
+                spent * iters as u32 / periods
+            })
+        });
     }
     group.finish();
 }
