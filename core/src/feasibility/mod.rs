@@ -91,6 +91,16 @@ struct Selected {
     score: f64,
     /// Periods to wait before searching the library again.
     pause: usize,
+    /// The scan that scored the law at the period's start, and where: the first right-hand
+    /// side evaluation of a period is at that very state, so its rows reuse it.
+    scan: Option<Scan>,
+}
+
+/// Each item's certificate minima for a law at `(x, u, t)`.
+#[derive(Clone, Debug)]
+struct Scan {
+    at: ([f64; 4], [f64; 2], f64, Gains),
+    found: Vec<Vec<Found>>,
 }
 
 /// The feasibility rows of a filter: the certificate of the law in force, per item.
@@ -163,7 +173,7 @@ impl Feasibility {
         x: &[f64; 4],
         u: &[f64; 2],
         t: f64,
-    ) -> (f64, usize) {
+    ) -> (f64, usize, Vec<Vec<Found>>) {
         let cert = self.certificate(law, gains);
         let r = cert.rollout(x, u);
         let mut seeds = vec![Vec::new(); self.items.len()];
@@ -177,7 +187,7 @@ impl Feasibility {
                 worst = q;
             }
         }
-        (score, worst)
+        (score, worst, seeds)
     }
 
     /// The best law of the library at `(x, u, t)`.
@@ -192,7 +202,7 @@ impl Feasibility {
         };
         for (i, spec) in self.config.library.iter().enumerate() {
             let law = spec.resolve(&self.config.laws, &self.bounds, x[3], *u, &obstacles);
-            let (score, item) = self.scan_law(law, gains, x, u, t);
+            let (score, item, _) = self.scan_law(law, gains, x, u, t);
             if score > best.score {
                 best = Verdict {
                     best: i,
@@ -213,12 +223,16 @@ impl Feasibility {
     pub fn begin_period(&mut self, x: &[f64; 4], u: &[f64; 2], t: f64, gains: Gains) {
         let keep = self.config.keep_score;
         let select = |law: BackupLaw, index: usize, pause: usize, me: &Self| {
-            let (score, _) = me.scan_law(law, gains, x, u, t);
+            let (score, _, found) = me.scan_law(law, gains, x, u, t);
             Selected {
                 law,
                 index,
                 score,
                 pause,
+                scan: Some(Scan {
+                    at: (*x, *u, t, gains),
+                    found,
+                }),
             }
         };
         let better =
@@ -303,15 +317,27 @@ impl Feasibility {
         g: &mut Vec<f64>,
         h: &mut Vec<f64>,
     ) -> usize {
-        let Some(law) = self.selected.as_ref().map(|s| s.law) else {
+        let Some(selected) = self.selected.as_mut() else {
             return 0;
         };
+        let law = selected.law;
+        // At the state the period began from, the scan that chose the law is this state's.
+        let scanned = selected
+            .scan
+            .take()
+            .filter(|s| s.at == (*x, *u, t, gains))
+            .map(|s| s.found);
         let mut found = std::mem::take(&mut self.found);
         let mut rows = std::mem::take(&mut self.rows);
         let cert = self.certificate(law, gains);
-        let r = cert.rollout(x, u);
-        found.resize(self.items.len(), Vec::new());
-        cert.minima(&r, &self.items, t, &mut found);
+        match scanned {
+            Some(scan) => found = scan,
+            None => {
+                let r = cert.rollout(x, u);
+                found.resize(self.items.len(), Vec::new());
+                cert.minima(&r, &self.items, t, &mut found);
+            }
+        }
         rows.clear();
         cert.rows_items(&self.items, x, u, xdot, t, &found, &mut rows);
         for &(a, c) in &rows {

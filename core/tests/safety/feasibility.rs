@@ -712,3 +712,46 @@ fn cruising_certificates_are_continuous_at_a_matched_speed() {
         }
     }
 }
+
+/// The first rows of a period reuse the scan that chose the law (the same state): they are the
+/// rows a fresh scan gives, bit for bit, in both modes and for random states; at any other state
+/// the rows are that state's own.
+#[wasm_bindgen_test(unsupported = test)]
+fn the_period_start_scan_gives_the_rows_a_fresh_scan_gives() {
+    let cs = CaseStudy::default();
+    let mut rng = SimRng::new(21);
+    let mut compared = 0;
+    for mode in [BarrierMode::Disk, BarrierMode::Footprint] {
+        for _ in 0..40 {
+            let (x, u, o) = random_state(&mut rng);
+            let xdot = [x[3] * x[2].cos(), x[3] * x[2].sin(), 0.1, u[1]];
+            let near = [x[0] + 0.5, x[1] + 0.1, x[2], x[3]];
+            // The rows at `at` after the period began at `x` and, first, rows at `before`.
+            let rows = |before: Option<[f64; 4]>, at: [f64; 4]| {
+                let items = mode.items(&cs, &[o]);
+                let config = FeasibilityConfig::default();
+                let mut f = Feasibility::new(config, items, cs.wheelbase, cs.bounds());
+                f.begin_period(&x, &u, 0.0, gains());
+                let (mut g, mut h) = (Vec::new(), Vec::new());
+                if let Some(b) = before {
+                    f.append_rows(&b, &u, &xdot, 0.0, gains(), &mut g, &mut h);
+                    g.clear();
+                    h.clear();
+                }
+                f.append_rows(&at, &u, &xdot, 0.0, gains(), &mut g, &mut h);
+                [g, h].concat()
+            };
+            for (first, second) in [
+                (rows(None, x), rows(Some(near), x)),
+                (rows(None, near), rows(Some(x), near)),
+            ] {
+                assert_eq!(first.len(), second.len(), "{mode:?} {x:?} {u:?}");
+                for (a, b) in first.iter().zip(&second) {
+                    assert_eq!(a.to_bits(), b.to_bits(), "{mode:?} {x:?} {u:?}");
+                }
+                compared += first.len();
+            }
+        }
+    }
+    assert!(compared > 100, "{compared} coefficients");
+}
