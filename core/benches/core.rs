@@ -209,14 +209,32 @@ fn dcbf_cases() -> Vec<(String, Method, dcbf_core::safety::Safety)> {
     cases
 }
 
+/// The closed loop of the period benches: the case study, 40 % LiDAR noise.
+fn bench_config(
+    cs: &CaseStudy,
+    controller: dcbf_core::simulator::Controller,
+    method: Method,
+    safety: dcbf_core::safety::Safety,
+) -> dcbf_core::simulator::SimConfig {
+    dcbf_core::simulator::SimConfig {
+        case: cs.clone(),
+        lidar: dcbf_core::lidar::LidarConfig {
+            noise: 0.4,
+            ..dcbf_core::lidar::LidarConfig::default()
+        },
+        method,
+        controller,
+        safety,
+    }
+}
+
 fn model_period(c: &mut Criterion) {
     use criterion::BatchSize;
-    use dcbf_core::lidar::LidarConfig;
     use dcbf_core::policy::{Kind, ModelConfig, Policy};
     use dcbf_core::safety::Safety;
     use dcbf_core::sampler::StartSampler;
     use dcbf_core::scenario::Scenario;
-    use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+    use dcbf_core::simulator::{Controller, ReferenceSpec, Simulation};
 
     let cs = CaseStudy::default();
     let start = StartSampler::default().sample_many(&cs, 17, 1).remove(0);
@@ -238,16 +256,7 @@ fn model_period(c: &mut Criterion) {
     let mut group = c.benchmark_group("model_period_0.1s");
     let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 0).unwrap();
     for (name, controller, method, safety) in cases {
-        let cfg = SimConfig {
-            case: cs.clone(),
-            lidar: LidarConfig {
-                noise: 0.4,
-                ..LidarConfig::default()
-            },
-            method,
-            controller,
-            safety,
-        };
+        let cfg = bench_config(&cs, controller, method, safety);
         // After one period the next observation is pending, so `advance` includes the cast.
         let setup = || {
             let reference = ReferenceSpec::Policy(Box::new(policy.clone()));
@@ -269,12 +278,11 @@ fn model_period(c: &mut Criterion) {
 /// figure is per period.
 fn model_episode(c: &mut Criterion) {
     use dcbf_core::hocbf::BarrierMode;
-    use dcbf_core::lidar::LidarConfig;
     use dcbf_core::policy::Policy;
     use dcbf_core::safety::Safety;
     use dcbf_core::sampler::StartSampler;
     use dcbf_core::scenario::Scenario;
-    use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+    use dcbf_core::simulator::{Controller, ReferenceSpec, Simulation};
     use std::time::{Duration, Instant};
 
     let policy = Policy::from_bytes(
@@ -299,16 +307,7 @@ fn model_episode(c: &mut Criterion) {
     let mut group = c.benchmark_group("model_episode_mean_period");
     group.sample_size(20);
     for (name, method, safety) in dcbf_cases() {
-        let cfg = SimConfig {
-            case: cs.clone(),
-            lidar: LidarConfig {
-                noise: 0.4,
-                ..LidarConfig::default()
-            },
-            method,
-            controller: Controller::Dcbf,
-            safety,
-        };
+        let cfg = bench_config(&cs, Controller::Dcbf, method, safety);
         group.bench_function(name, |b| {
             b.iter_custom(|iters| {
                 let (mut spent, mut periods) = (Duration::ZERO, 0u32);

@@ -187,8 +187,6 @@ pub struct EvalFile {
 pub struct TableRow {
     /// Run name.
     pub name: String,
-    /// The fixed-step integrator's name, `None` for the adaptive solver (and the NMPC).
-    pub fixed: Option<String>,
     /// Conser.: mean of per-episode min `b`.
     pub conser_mean: f64,
     /// Its standard deviation.
@@ -310,7 +308,6 @@ pub fn table_rows(dir: &Path) -> anyhow::Result<(EvalFile, Vec<TableRow>)> {
         });
         rows.push(TableRow {
             name: run.name.clone(),
-            fixed: run.fixed.clone(),
             conser_mean: set.conser_mean,
             conser_std: set.conser_std,
             safety: set.safety,

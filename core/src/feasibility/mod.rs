@@ -238,18 +238,18 @@ impl Feasibility {
         let better =
             |a: &Option<Selected>, b: &Selected| a.as_ref().is_none_or(|a| b.score > a.score);
         let previous = self.selected.take();
-        let current = previous.map(|cur| select(cur.law, cur.index, cur.pause, self));
-        if let Some(cur) = &current {
-            // Kept without a search while comfortable (a transient-free law), or while certified
-            // and a search found nothing better lately.
-            let paused = cur.pause > 0 && cur.score >= -self.config.certificate.tolerance;
-            if (cur.score >= keep && cur.law.transient_free()) || paused {
-                let mut cur = cur.clone();
-                cur.pause = cur.pause.saturating_sub(1);
-                self.lowest_score = self.lowest_score.min(cur.score);
-                self.selected = Some(cur);
-                return;
-            }
+        let mut current = previous.map(|cur| select(cur.law, cur.index, cur.pause, self));
+        // Kept without a search while comfortable (a transient-free law), or while certified and
+        // a search found nothing better lately.
+        let tolerance = self.config.certificate.tolerance;
+        if let Some(mut cur) = current.take_if(|cur| {
+            let paused = cur.pause > 0 && cur.score >= -tolerance;
+            (cur.score >= keep && cur.law.transient_free()) || paused
+        }) {
+            cur.pause = cur.pause.saturating_sub(1);
+            self.lowest_score = self.lowest_score.min(cur.score);
+            self.selected = Some(cur);
+            return;
         }
         let current_index = current.as_ref().map(|c| c.index);
         let obstacles = self.obstacles();
