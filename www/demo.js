@@ -484,6 +484,7 @@ function frame(now) {
     drawRoad(now);
     drawBring();
     drawPlots();
+    drawQp();
     drawStatus(now);
     state.frames.push(now);
     while (state.frames.length > 0 && state.frames[0] < now - 1000) state.frames.shift();
@@ -935,6 +936,182 @@ function drawTimes() {
   });
 }
 
+// ---------------------------------------------------------------- the QP panel
+
+const QP_COLOURS = { barrier: '#1971c2', feasibility: '#9c36b5', bound: '#868e96' };
+const CONTROL_NAMES = ['δ̇', 'ȧ'];
+
+/// What a row of the QP is called on the page.
+function rowName(role) {
+  if (role.kind === 'barrier') {
+    const names = ITEM_NAMES[state.sim.barrier] ?? [];
+    return `dCBF, ${names[role.item] ?? `item ${role.item}`}`;
+  }
+  if (role.kind === 'bound') return `bound, ${CONTROL_NAMES[role.control]} ${role.upper ? '≤' : '≥'}`;
+  return `feasibility ${role.index + 1}`;
+}
+
+/// The part of the convex polygon `poly` where g · p ≤ h (Sutherland–Hodgman, one half-plane).
+function clipHalfPlane(poly, g, h) {
+  const out = [];
+  const f = (p) => g[0] * p[0] + g[1] * p[1] - h;
+  for (let i = 0; i < poly.length; i++) {
+    const a = poly[i];
+    const b = poly[(i + 1) % poly.length];
+    const fa = f(a);
+    const fb = f(b);
+    if (fa <= 0) out.push(a);
+    if ((fa < 0 && fb > 0) || (fa > 0 && fb < 0)) {
+      const s = fa / (fa - fb);
+      out.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])]);
+    }
+  }
+  return out;
+}
+
+/// The view of the (δ̇, ȧ) plane: the bound box, y and ŷ, padded.
+function qpRange(v) {
+  const box = { lo: [Infinity, Infinity], hi: [-Infinity, -Infinity] };
+  for (const r of v.rows) {
+    if (r.role.kind !== 'bound') continue;
+    const j = r.role.control;
+    if (r.role.upper) box.hi[j] = r.h / r.g[j];
+    else box.lo[j] = r.h / r.g[j];
+  }
+  const lo = [0, 1].map((j) => Math.min(box.lo[j], v.y[j], v.yhat[j]));
+  const hi = [0, 1].map((j) => Math.max(box.hi[j], v.y[j], v.yhat[j]));
+  return [0, 1].map((j) => {
+    const pad = 0.12 * Math.max(hi[j] - lo[j], 1e-3);
+    return [lo[j] - pad, hi[j] + pad];
+  });
+}
+
+function drawQp() {
+  const canvas = $('qp-plot');
+  const ctx = context(canvas);
+  const r = canvas.getBoundingClientRect();
+  ctx.clearRect(0, 0, r.width, r.height);
+  const v = state.sim.qpView();
+  state.drawn.qp = v;
+  if (!v) return;
+  const [rx, ry] = qpRange(v);
+  const pad = { l: 36, r: 8, t: 8, b: 18 };
+  const W = r.width - pad.l - pad.r;
+  const H = r.height - pad.t - pad.b;
+  const X = (x) => pad.l + ((x - rx[0]) / (rx[1] - rx[0])) * W;
+  const Y = (y) => pad.t + (1 - (y - ry[0]) / (ry[1] - ry[0])) * H;
+  // Axes through zero, with the bounds' values as ticks.
+  ctx.font = '10px system-ui, sans-serif';
+  ctx.fillStyle = '#6c757d';
+  ctx.strokeStyle = '#dee2e6';
+  ctx.lineWidth = 1;
+  ctx.beginPath();
+  ctx.moveTo(X(0), pad.t);
+  ctx.lineTo(X(0), pad.t + H);
+  ctx.moveTo(pad.l, Y(0));
+  ctx.lineTo(pad.l + W, Y(0));
+  ctx.stroke();
+  ctx.textAlign = 'center';
+  for (const x of [rx[0], 0, rx[1]]) ctx.fillText(formatTick(x), X(x), pad.t + H + 12);
+  ctx.textAlign = 'right';
+  for (const y of [ry[0], 0, ry[1]]) ctx.fillText(formatTick(y), pad.l - 4, Y(y) + 3);
+  ctx.fillText('ȧ', pad.l - 4, pad.t + 9);
+  ctx.textAlign = 'left';
+  ctx.fillText('δ̇', pad.l + W - 10, Y(0) - 4);
+  // The set where every row holds as posed, shaded; after a relaxation, the loosened set.
+  const view = [[rx[0], ry[0]], [rx[1], ry[0]], [rx[1], ry[1]], [rx[0], ry[1]]];
+  let feasible = view;
+  let loosened = view;
+  for (const row of v.rows) {
+    feasible = clipHalfPlane(feasible, row.g, row.h);
+    loosened = clipHalfPlane(loosened, row.g, row.loosened ?? row.h);
+  }
+  const fill = (poly, colour) => {
+    if (poly.length < 3) return;
+    ctx.fillStyle = colour;
+    ctx.beginPath();
+    poly.forEach(([x, y], i) => (i === 0 ? ctx.moveTo(X(x), Y(y)) : ctx.lineTo(X(x), Y(y))));
+    ctx.closePath();
+    ctx.fill();
+  };
+  fill(feasible, 'rgba(28, 126, 214, 0.16)');
+  if (v.slack !== null) fill(loosened, 'rgba(224, 49, 49, 0.12)');
+  state.drawn.qpFeasible = feasible.length >= 3;
+  // Each row's line g · p = h across the view.
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(pad.l, pad.t, W, H);
+  ctx.clip();
+  const line = (g, h) => {
+    const pts = [];
+    if (Math.abs(g[1]) > Math.abs(g[0]) * 1e-9) {
+      for (const x of rx) pts.push([x, (h - g[0] * x) / g[1]]);
+    } else if (g[0] !== 0) {
+      for (const y of ry) pts.push([h / g[0], y]);
+    }
+    if (pts.length < 2) return;
+    ctx.beginPath();
+    ctx.moveTo(X(pts[0][0]), Y(pts[0][1]));
+    ctx.lineTo(X(pts[1][0]), Y(pts[1][1]));
+    ctx.stroke();
+  };
+  for (const row of v.rows) {
+    ctx.strokeStyle = QP_COLOURS[row.role.kind];
+    ctx.lineWidth = row.active ? 3 : 1.2;
+    ctx.setLineDash(row.role.kind === 'bound' ? [4, 3] : []);
+    line(row.g, row.h);
+    if (row.loosened !== null) {
+      ctx.lineWidth = 1.2;
+      ctx.setLineDash([6, 4]);
+      line(row.g, row.loosened);
+    }
+  }
+  ctx.setLineDash([]);
+  // y → ŷ.
+  const [yx, yy] = [X(v.y[0]), Y(v.y[1])];
+  const [hx, hy] = [X(v.yhat[0]), Y(v.yhat[1])];
+  ctx.strokeStyle = '#495057';
+  ctx.lineWidth = 1;
+  ctx.beginPath();
+  ctx.moveTo(yx, yy);
+  ctx.lineTo(hx, hy);
+  ctx.stroke();
+  ctx.strokeStyle = COLOURS[NODE];
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.arc(yx, yy, 5, 0, 2 * Math.PI);
+  ctx.stroke();
+  ctx.fillStyle = COLOURS[DCBF];
+  ctx.beginPath();
+  ctx.arc(hx, hy, 4, 0, 2 * Math.PI);
+  ctx.fill();
+  ctx.restore();
+  if (v.slack !== null) label(ctx, `QP RELAXED (slack ${v.slack.toExponential(1)})`, pad.l + 6, pad.t + 14, '#e03131', 'left');
+  drawQpText(v);
+}
+
+/// The panel's numbers: y, ŷ, the status and a line per row (rewritten when the QP changes).
+function drawQpText(v) {
+  const f = (x) => (Math.abs(x) < 5e-4 ? '0.000' : x.toFixed(3));
+  const pair = (p) => `(${f(p[0])}, ${f(p[1])})`;
+  const active = v.rows.filter((r) => r.active).map((r) => rowName(r.role));
+  const status = v.slack === null ? 'solved' : `relaxed, slack ${v.slack.toExponential(2)}`;
+  const law = v.law ? ` · backup “${v.law}”` : '';
+  const text = `t = ${v.t.toFixed(2)} s${v.live ? ' (after your change)' : ''} · y = ${pair(v.y)} → ŷ = ${pair(v.yhat)} · ` +
+    `${status} · active: ${active.length > 0 ? active.join(', ') : 'none (ŷ = y)'}${law}`;
+  const numbers = $('qp-numbers');
+  if (numbers.textContent !== text) numbers.textContent = text;
+  const html = v.rows.map((r) => {
+    const g = `${f(r.g[0])} δ̇ ${r.g[1] < 0 ? '−' : '+'} ${f(Math.abs(r.g[1]))} ȧ ≤ ${f(r.h)}`;
+    const at = f(r.g[0] * v.yhat[0] + r.g[1] * v.yhat[1]);
+    const cls = [r.active ? 'active' : '', r.loosened !== null ? 'loosened' : ''].join(' ').trim();
+    const held = r.loosened !== null ? ` (held to ${f(r.loosened)})` : '';
+    return `<tr class="${cls}" data-kind="${r.role.kind}"><td>${escapeHtml(rowName(r.role))}</td><td>${g}${held}</td><td>${at}${r.active ? ' active' : ''}</td></tr>`;
+  }).join('');
+  const body = $('qp-rows').tBodies[0];
+  if (body.innerHTML !== html) body.innerHTML = html;
+}
+
 // ---------------------------------------------------------------- status line
 
 function drawStatus(now) {
@@ -1109,6 +1286,10 @@ window.dcbfDemo = Object.freeze({
   get cars() { return carsNow(); },
   get dcbf() { return dcbfNow(); },
   get relaxations() { return relaxationsNow(); },
+  /// The dCBF car's QP as the simulation has it now (`Simulation.qpView()`), and as the panel
+  /// last drew it.
+  get qp() { return state.sim.qpView(); },
+  get qpDrawn() { return state.drawn.qp ?? null; },
   /// What the last frame drew of the dCBF car's rows.
   get drawn() { return { ...state.drawn, flashing: [...state.drawn.flashing] }; },
   get obstacle() {

@@ -134,6 +134,7 @@ pub struct DcbfFilter<R> {
     pub feasibility_rows: usize,
     row_params: HocbfParams,
     fallback: QpSolution,
+    last_y: Vec<f64>,
 }
 
 impl<R: RowSource> DcbfFilter<R> {
@@ -156,6 +157,7 @@ impl<R: RowSource> DcbfFilter<R> {
             feasibility_rows: 0,
             row_params: HocbfParams::new(Vec::new(), 1.0),
             fallback: QpSolution::default(),
+            last_y: Vec::new(),
         }
     }
 
@@ -240,6 +242,8 @@ impl<R: RowSource> DcbfFilter<R> {
             self.kinds.extend((0..n).map(|_| RowKind::Safety));
             self.feasibility_rows = n;
         }
+        self.last_y.clear();
+        self.last_y.extend_from_slice(y);
         let problem = QpProblem {
             weights: &self.weights,
             y,
@@ -268,6 +272,115 @@ impl<R: RowSource> DcbfFilter<R> {
         fall_back_keeping_barriers(&mut self.qp, rows, &mut self.solution, &mut self.fallback)?;
         Ok(())
     }
+
+    /// The QP of the last [`Self::filter`] call as it was solved: every row `g · ŷ ≤ h` with
+    /// what it stands for, whether it was active and, after a relaxation, the bound it was
+    /// loosened to; the reference `y` and the answer `ŷ`. Empty before the first call.
+    pub fn view(&self) -> QpView {
+        let nu = self.last_y.len();
+        let nb = self.rows.n_rows();
+        let slack = match self.solution.status {
+            QpStatus::Solved => None,
+            QpStatus::Relaxed { slack } => Some(slack),
+        };
+        // The solvers hold a loosened row to `g · ŷ ≤ h + s'`, `s' = loosened_slack(s)` (see
+        // `qp::dense`).
+        let rows = if nu == 0 {
+            Vec::new()
+        } else {
+            self.g
+                .chunks_exact(nu)
+                .zip(&self.h)
+                .enumerate()
+                .map(|(i, (g, &h))| {
+                    let role = if i < nb {
+                        RowRole::Barrier { item: i }
+                    } else if i < nb + 2 * nu {
+                        let k = i - nb;
+                        RowRole::Bound {
+                            control: k / 2,
+                            upper: k % 2 == 0,
+                        }
+                    } else {
+                        RowRole::Feasibility {
+                            index: i - nb - 2 * nu,
+                        }
+                    };
+                    let loosened = match (slack, self.kinds.get(i)) {
+                        (Some(s), Some(RowKind::Safety)) => Some(h + crate::qp::loosened_slack(s)),
+                        _ => None,
+                    };
+                    QpRowView {
+                        g: g.to_vec(),
+                        h,
+                        role,
+                        active: self.solution.active.get(i).copied().unwrap_or(false),
+                        loosened,
+                    }
+                })
+                .collect()
+        };
+        QpView {
+            y: self.last_y.clone(),
+            yhat: self.solution.yhat.clone(),
+            rows,
+            slack,
+        }
+    }
+}
+
+/// What a row of the filter's QP stands for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "camelCase")]
+pub enum RowRole {
+    /// The dCBF row of the row source's item `item` (a corner in footprint mode).
+    Barrier {
+        /// Its index among the items.
+        item: usize,
+    },
+    /// A control-bound row: `ŷ_control ≤ k (u_max − u)` (`upper`) or `−ŷ_control ≤ k (u −
+    /// u_min)`.
+    Bound {
+        /// Which control.
+        control: usize,
+        /// The upper bound's row.
+        upper: bool,
+    },
+    /// A row of the feasibility layer's certificate (one per minimum found).
+    Feasibility {
+        /// Its index among the certificate's rows.
+        index: usize,
+    },
+}
+
+/// One row `g · ŷ ≤ h` of a solved QP.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct QpRowView {
+    /// `g`, one entry per control.
+    pub g: Vec<f64>,
+    /// `h`.
+    pub h: f64,
+    /// What it stands for.
+    pub role: RowRole,
+    /// Whether it was in the final active set.
+    pub active: bool,
+    /// After a relaxation, the bound a loosened row was held to (`g · ŷ ≤ loosened`); `None`
+    /// for a row kept as posed.
+    pub loosened: Option<f64>,
+}
+
+/// A filter's QP as solved (see [`DcbfFilter::view`]).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct QpView {
+    /// The reference `y`.
+    pub y: Vec<f64>,
+    /// The answer `ŷ = u̇*`.
+    pub yhat: Vec<f64>,
+    /// The rows in the filter's order: dCBF rows, bound rows (`δ ≤, δ ≥, a ≤, a ≥`), then
+    /// the feasibility rows.
+    pub rows: Vec<QpRowView>,
+    /// The common slack of a relaxed solve (`None`: solved as posed).
+    pub slack: Option<f64>,
 }
 
 /// The QP of [`fall_back_keeping_barriers`]: its data, with the kinds to rewrite, and how many

@@ -9,7 +9,7 @@
 use crate::barrier::{Barrier, DiskBarrier};
 use crate::closed_loop::{EpisodeError, Synthesized};
 use crate::config::CaseStudy;
-use crate::filter::DcbfFilter;
+use crate::filter::{DcbfFilter, QpView};
 use crate::geometry::Rect;
 use crate::hocbf::BicycleItems;
 use crate::integrator::{IntegrateError, Integrator, Method, Stats};
@@ -25,6 +25,7 @@ use crate::reference::{
 use crate::rng::SimRng;
 use crate::safety::Safety;
 use crate::scenario::Scenario;
+use std::collections::VecDeque;
 use thiserror::Error;
 
 /// Why a simulation could not be built or stepped.
@@ -172,6 +173,10 @@ pub struct Simulation {
     observed: bool,
     nmpc: Option<Box<Nmpc>>,
     fallbacks: usize,
+    /// The filter's QP at the last audited samples, with their times (see
+    /// [`Simulation::keep_qp_views`]).
+    views: VecDeque<(f64, QpView)>,
+    views_kept: usize,
 }
 
 /// Offsets the reference's stream from the noise's, so both come from the scenario's one seed.
@@ -263,6 +268,8 @@ impl Simulation {
             observed: false,
             nmpc,
             fallbacks: 0,
+            views: VecDeque::new(),
+            views_kept: 0,
         };
         sim.observe()?;
         let z0: [f64; 6] = std::array::from_fn(|i| sim.z[i]);
@@ -461,6 +468,12 @@ impl Simulation {
                 .enumerate()
                 .filter(|(_, &a)| a)
                 .fold(0, |m, (i, _)| m | (1u32 << i.min(31)));
+            if self.views_kept > 0 {
+                if self.views.len() == self.views_kept {
+                    self.views.pop_front();
+                }
+                self.views.push_back((t, self.filter.view()));
+            }
         }
         let (ox, oy) = self.obstacles[0].centre_at(t);
         let b_items = self
@@ -481,6 +494,26 @@ impl Simulation {
             slack,
             active,
         })
+    }
+
+    /// Keeps the filter's whole QP ([`QpView`]) at each of the last `n` audited samples (the
+    /// recorded ones and [`Self::audit_now`]'s), for a caller that shows it; `0` (the default)
+    /// keeps none. Only the dCBF controller has a QP.
+    pub fn keep_qp_views(&mut self, n: usize) {
+        self.views_kept = n;
+        while self.views.len() > n {
+            self.views.pop_front();
+        }
+    }
+
+    /// The kept QP of the last audited sample at or before `t` (see [`Self::keep_qp_views`]),
+    /// with its time.
+    pub fn qp_view_at(&self, t: f64) -> Option<(f64, &QpView)> {
+        self.views
+            .iter()
+            .rev()
+            .find(|(ts, _)| *ts <= t + 1e-9)
+            .map(|(ts, v)| (*ts, v))
     }
 
     /// The dCBF's safety filter (its rows, last QP and feasibility layer).
@@ -742,6 +775,126 @@ mod tests {
         let (ox, oy) = s.obstacles()[0].centre_at(last.t);
         assert_eq!(last.obstacle, [ox, oy]);
         assert!(s.samples().iter().any(|q| q.b < 0.0));
+    }
+
+    /// Checks a kept QP against an independent solve: the rows as they were held (a loosened
+    /// row at its loosened bound), all hard, projected from `y`, give the filter's `ŷ`; every
+    /// row holds at `ŷ` and the active ones are tight.
+    fn check_view(v: &QpView) {
+        use crate::qp::{DenseQp, QpProblem, QpSolution, QpSolver, QpStatus, RowKind};
+        let n = v.y.len();
+        assert_eq!(n, 2);
+        let g: Vec<f64> = v.rows.iter().flat_map(|r| r.g.clone()).collect();
+        let h: Vec<f64> = v.rows.iter().map(|r| r.loosened.unwrap_or(r.h)).collect();
+        let kinds = vec![RowKind::Hard; h.len()];
+        let weights = [1.0, 1.0];
+        let p = QpProblem {
+            weights: &weights,
+            y: &v.y,
+            g: &g,
+            h: &h,
+            kinds: &kinds,
+        };
+        let mut sol = QpSolution::default();
+        if let Err(e) = DenseQp::new().solve(&p, &mut sol) {
+            panic!("{e:?}: {v:#?}");
+        }
+        assert_eq!(sol.status, QpStatus::Solved);
+        let scale = 1.0 + v.yhat.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        for j in 0..n {
+            assert!(
+                (sol.yhat[j] - v.yhat[j]).abs() < 1e-6 * scale,
+                "{:?} vs {:?}",
+                sol.yhat,
+                v.yhat
+            );
+        }
+        for (r, &hi) in v.rows.iter().zip(&h) {
+            let lhs = r.g[0] * v.yhat[0] + r.g[1] * v.yhat[1];
+            let tol = 1e-7 * (1.0 + hi.abs() + r.g[0].abs() * scale + r.g[1].abs() * scale);
+            assert!(lhs <= hi + tol, "{r:?}: {lhs} > {hi}");
+            if r.active {
+                assert!(lhs >= hi - tol, "active {r:?} not tight: {lhs} < {hi}");
+            }
+        }
+    }
+
+    #[test]
+    fn kept_qp_views_are_the_qps_the_filter_solved() {
+        use crate::filter::RowRole;
+        let mut s = sim(Controller::Dcbf, 0.4);
+        assert!(
+            s.qp_view_at(f64::INFINITY).is_none(),
+            "none kept by default"
+        );
+        s.keep_qp_views(25);
+        for _ in 0..6 {
+            s.step().unwrap();
+        }
+        assert_eq!(s.views.len(), 25);
+        let samples = s.samples();
+        for (t, v) in &s.views {
+            let sample = samples.iter().find(|q| (q.t - t).abs() < 1e-12).unwrap();
+            assert_eq!(sample.relaxed, v.slack.is_some());
+            let mask = v
+                .rows
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.active)
+                .fold(0u32, |m, (i, _)| m | (1 << i.min(31)));
+            assert_eq!(mask, sample.active);
+            check_view(v);
+        }
+        assert!(s.views.iter().any(|(_, v)| v
+            .rows
+            .iter()
+            .any(|r| matches!(r.role, RowRole::Feasibility { .. }))));
+        // The rows in the filter's order: the items' dCBF rows, the four bounds, the rest the
+        // certificate's.
+        let (_, v) = s.qp_view_at(f64::INFINITY).unwrap();
+        let items = s.filter().rows.items.len();
+        assert_eq!(v.rows[0].role, RowRole::Barrier { item: 0 });
+        assert_eq!(
+            v.rows[items].role,
+            RowRole::Bound {
+                control: 0,
+                upper: true
+            }
+        );
+        assert_eq!(
+            v.rows[items + 3].role,
+            RowRole::Bound {
+                control: 1,
+                upper: false
+            }
+        );
+        assert_eq!(v.rows.len(), items + 4 + s.filter().feasibility_rows);
+        // A vehicle dropped onto the car: the answer is relaxed, and the kept QP says by how
+        // much each loosened row was held.
+        let (t, x) = (s.time(), s.state()[..4].to_vec());
+        let mut now = None;
+        'drops: for dx in [0.0, 3.0, 6.0, -3.0, 10.0] {
+            for dy in [12.0, 9.0, 6.0, 3.0, 0.0] {
+                s.move_obstacle(0, t, x[0] + dx, x[1] + dy).unwrap();
+                let a = s.audit_now().unwrap();
+                if a.relaxed {
+                    now = Some(a);
+                    break 'drops;
+                }
+            }
+        }
+        let now = now.expect("some drop onto the car relaxes its QP");
+        let (tv, v) = s.qp_view_at(t).unwrap();
+        assert_eq!(tv, t);
+        assert_eq!(v.slack, Some(now.slack));
+        assert!(v.rows.iter().any(|r| r.loosened.is_some_and(|l| l > r.h)));
+        assert!(v
+            .rows
+            .iter()
+            .all(|r| r.loosened.is_none() || !matches!(r.role, RowRole::Bound { .. })));
+        check_view(v);
+        s.keep_qp_views(3);
+        assert_eq!(s.views.len(), 3);
     }
 
     #[test]

@@ -80,6 +80,47 @@ async function playUntil(t) {
   assert.equal(await demo('playing'), false);
 }
 
+/// The QP panel against the simulation's QP (`dcbfDemo.qp`, the binding's `qpView()`), once
+/// the page has drawn a frame of it: y and ŷ, the status, and a table line per row with its
+/// kind, its h, its value at ŷ and whether it is active or loosened, all as the panel prints
+/// them; every row holds at ŷ. Returns the QP.
+async function checkQpPanel(name) {
+  await hook(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+  const { qp, drawn, text, rows } = await hook(() => ({
+    qp: window.dcbfDemo.qp,
+    drawn: window.dcbfDemo.qpDrawn,
+    text: document.getElementById('qp-numbers').textContent,
+    rows: [...document.querySelectorAll('#qp-rows tbody tr')].map((tr) => ({
+      kind: tr.dataset.kind,
+      active: tr.classList.contains('active'),
+      loosened: tr.classList.contains('loosened'),
+      cells: [...tr.cells].map((c) => c.textContent),
+    })),
+  }));
+  assert.ok(qp, 'the simulation has a QP to show');
+  assert.deepEqual(drawn, qp, 'the panel drew the QP of the display time');
+  const f = (x) => (Math.abs(x) < 5e-4 ? '0.000' : x.toFixed(3));
+  assert.ok(text.includes(`y = (${f(qp.y[0])}, ${f(qp.y[1])}) → ŷ = (${f(qp.yhat[0])}, ${f(qp.yhat[1])})`), text);
+  assert.ok(text.includes(qp.slack === null ? 'solved' : `relaxed, slack ${qp.slack.toExponential(2)}`), text);
+  assert.equal(rows.length, qp.rows.length);
+  qp.rows.forEach((row, i) => {
+    const shown = rows[i];
+    assert.equal(shown.kind, row.role.kind);
+    assert.equal(shown.active, row.active, `row ${i} ${JSON.stringify(row)}`);
+    assert.equal(shown.loosened, row.loosened !== null);
+    assert.ok(shown.cells[1].includes(`≤ ${f(row.h)}`), `${shown.cells[1]} vs h ${row.h}`);
+    const lhs = row.g[0] * qp.yhat[0] + row.g[1] * qp.yhat[1];
+    assert.ok(shown.cells[2].startsWith(f(lhs)), `${shown.cells[2]} vs ${lhs}`);
+    const held = row.loosened ?? row.h;
+    assert.ok(lhs <= held + 1e-6 * (1 + Math.abs(held) + Math.abs(lhs)), `row ${i} fails at ŷ: ${JSON.stringify(row)}`);
+  });
+  const kinds = qp.rows.map((r) => r.role.kind);
+  assert.equal(kinds.filter((k) => k === 'bound').length, 4);
+  assert.equal(kinds.filter((k) => k === 'barrier').length, (await demo('barrier')) === 'footprint' ? 4 : 1);
+  await page.locator('[data-testid="qp-panel"]').screenshot({ path: join(artifacts, name) });
+  return qp;
+}
+
 before(async () => {
   assert.ok(url, 'DCBF_URL must name the served www/ folder');
   mkdirSync(artifacts, { recursive: true });
@@ -510,6 +551,9 @@ test('10 s at 40 % noise, footprint: the dCBF car stays safe and never touches t
   assert.equal(dcbf.error, null);
   assert.equal(node.error, null);
   await shot('03-after-10s.png');
+  const qp = await checkQpPanel('03-qp-panel.png');
+  assert.equal(qp.slack, null, 'solved as posed from a start in the set');
+  assert.ok(!qp.live && Math.abs(qp.t - (await demo('time'))) < 0.011, JSON.stringify(qp));
 });
 
 test('dragging the preceding vehicle with the mouse moves it in the simulation', async () => {
@@ -553,6 +597,11 @@ test('dragging the preceding vehicle with the mouse moves it in the simulation',
   assert.ok(await page.isVisible('.road-wrap.relaxed'));
   assert.match(await page.textContent('#status'), /QP relaxed, slack/);
   await shot('05-dropped-inside.png');
+  // The panel shows the relaxed answer to the drop: the slack, and where the rows were held.
+  const relaxedQp = await checkQpPanel('05-qp-relaxed.png');
+  assert.ok(relaxedQp.live && relaxedQp.slack > 0, JSON.stringify(relaxedQp));
+  assert.ok(relaxedQp.rows.some((r) => r.loosened !== null));
+  assert.match(await page.textContent('#qp-numbers'), /after your change/);
   const t = await demo('time');
   await playUntil(t + 2);
   const out = (await demo('cars'))[1];

@@ -20,6 +20,7 @@ use crate::args::{count, in_range, index, js, seed};
 use crate::clock::now_ms;
 use crate::models::Models;
 use dcbf_core::config::CaseStudy;
+use dcbf_core::filter::QpView;
 use dcbf_core::geometry::{rects_overlap, Rect};
 use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::integrator::{Dopri5Options, Method};
@@ -31,6 +32,7 @@ use dcbf_core::safety::Safety;
 use dcbf_core::sampler::StartSampler;
 use dcbf_core::scenario::{parse_scenarios_with, Scenario};
 use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation as CoreSim};
+use serde::Serialize;
 use std::collections::VecDeque;
 use wasm_bindgen::prelude::*;
 
@@ -58,6 +60,8 @@ const MAX_OBSTACLE_SPEED: f64 = 40.0;
 const MAX_COORDINATE: f64 = 1e6;
 /// The barrier mode of a new [`Simulation`].
 const DEFAULT_BARRIER: BarrierMode = BarrierMode::Footprint;
+/// QPs the dCBF car keeps (its audited samples): two periods' and a live change's.
+const QP_VIEWS_KEPT: usize = 32;
 /// Starts of the footprint's set drawn for one seed before giving up on one that is also in
 /// the disk's.
 const MAX_START_DRAWS: usize = 100;
@@ -134,7 +138,8 @@ impl Car {
             controller,
             safety: scene.safety.clone(),
         };
-        let sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
+        let mut sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
+        sim.keep_qp_views(QP_VIEWS_KEPT);
         let mut car = Self {
             held: sim.scan().to_vec(),
             sim,
@@ -243,6 +248,31 @@ impl Car {
     fn qp_at(&self, t: f64) -> &Sample {
         self.live.as_ref().unwrap_or_else(|| self.sample_at(t))
     }
+
+    /// The whole QP behind [`Self::qp_at`], with its time (`None` without a filter).
+    fn qp_view_at(&self, t: f64) -> Option<(f64, &QpView)> {
+        let t = if self.live.is_some() {
+            f64::INFINITY
+        } else {
+            t
+        };
+        self.sim.qp_view_at(t)
+    }
+}
+
+/// The dCBF car's QP as the page's panel reads it ([`Simulation::qp_view`]).
+#[derive(Serialize)]
+#[serde(rename_all = "camelCase")]
+struct QpPanel<'a> {
+    /// The sample's time, s.
+    t: f64,
+    /// Whether this is the answer to a live change (not a recorded sample).
+    live: bool,
+    /// The backup law in force (empty without the feasibility layer).
+    law: String,
+    /// `y`, `ŷ`, the rows and the slack.
+    #[serde(flatten)]
+    qp: &'a QpView,
 }
 
 /// What every car shares.
@@ -738,6 +768,31 @@ impl Simulation {
             ],
             None => vec![-1.0, f64::NAN, 0.0, 0.0],
         }
+    }
+
+    /// The dCBF car's QP at the display time (or its answer to a live change), whole, in the
+    /// (δ̇, ȧ) plane: `{t, live, law, y: [δ̇, ȧ], yhat: [δ̇, ȧ], rows: [{g: [g_δ̇, g_ȧ], h, role,
+    /// active, loosened}], slack}`. Each row reads `g · ŷ ≤ h`; `role` is `{kind: "barrier",
+    /// item}` (a dCBF row: the centre, or a corner in the order of [`Self::items`]), `{kind:
+    /// "bound", control, upper}` (`control` 0: δ, 1: a) or `{kind: "feasibility", index}` (a
+    /// backup law's certificate row); `loosened` is the bound a row was held to after a
+    /// relaxation (`null`: kept as posed); `slack` is the relaxation's (`null`: solved as
+    /// posed). `null` before the first sample.
+    #[wasm_bindgen(js_name = qpView)]
+    pub fn qp_view(&self) -> Result<JsValue, JsError> {
+        let car = self.dcbf();
+        let Some((t, qp)) = car.qp_view_at(self.display) else {
+            return Ok(JsValue::NULL);
+        };
+        let panel = QpPanel {
+            t,
+            live: car.live.is_some(),
+            law: self.backup_law(),
+            qp,
+        };
+        panel
+            .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+            .map_err(|e| js(format!("the QP view: {e}")))
     }
 
     /// The name of the dCBF car's backup law in force (empty before the first period).

@@ -440,3 +440,106 @@ mod bad_input {
             .is_ok());
     }
 }
+
+/// The named QP view, as JavaScript reads it, against the flat readings of the same QP.
+#[cfg(target_arch = "wasm32")]
+mod qp_view {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Deserialize, Debug)]
+    #[serde(rename_all = "camelCase")]
+    struct Panel {
+        t: f64,
+        live: bool,
+        law: String,
+        y: Vec<f64>,
+        yhat: Vec<f64>,
+        rows: Vec<Row>,
+        slack: Option<f64>,
+    }
+
+    #[derive(Deserialize, Debug)]
+    struct Row {
+        g: Vec<f64>,
+        h: f64,
+        role: Role,
+        active: bool,
+        loosened: Option<f64>,
+    }
+
+    #[derive(Deserialize, Debug, PartialEq)]
+    #[serde(tag = "kind", rename_all = "camelCase")]
+    enum Role {
+        Barrier { item: usize },
+        Bound { control: usize, upper: bool },
+        Feasibility { index: usize },
+    }
+
+    fn panel(sim: &Simulation) -> Panel {
+        serde_wasm_bindgen::from_value(sim.qp_view().ok().unwrap()).unwrap()
+    }
+
+    #[wasm_bindgen_test]
+    fn the_qp_view_is_the_qp_the_page_reports() {
+        let models = models();
+        let mut sim = Simulation::new(&models, 1.0).ok().unwrap();
+        sim.set_noise(0.4).ok().unwrap();
+        sim.set_speed(5.0).ok().unwrap();
+        for _ in 0..12 {
+            run_for(&mut sim, 0.25);
+            let p = panel(&sim);
+            assert!(!p.live && p.t <= sim.time() + 1e-9 && p.t > sim.time() - 0.011);
+            assert_eq!((p.y.len(), p.yhat.len()), (2, 2));
+            assert_eq!(p.law, sim.backup_law());
+            // The footprint's four corner rows, the four bounds, then the certificate's.
+            let roles: Vec<&Role> = p.rows.iter().map(|r| &r.role).collect();
+            for k in 0..4 {
+                assert_eq!(roles[k], &Role::Barrier { item: k });
+            }
+            assert_eq!(
+                roles[4],
+                &Role::Bound {
+                    control: 0,
+                    upper: true
+                }
+            );
+            assert_eq!(
+                roles[7],
+                &Role::Bound {
+                    control: 1,
+                    upper: false
+                }
+            );
+            assert!(roles[8..]
+                .iter()
+                .enumerate()
+                .all(|(i, r)| **r == Role::Feasibility { index: i }));
+            let count = |from: usize, to: usize| {
+                p.rows[from..to].iter().filter(|r| r.active).count() as f64
+            };
+            let n = p.rows.len();
+            assert_eq!(
+                sim.active_rows(),
+                vec![count(0, 4), count(4, 8), count(8, n)]
+            );
+            // The rows hold at ŷ, and ŷ is what the QP reading says about relaxation.
+            assert_eq!(p.slack.is_some(), sim.qp()[4] == 1.0);
+            for r in &p.rows {
+                let lhs = r.g[0] * p.yhat[0] + r.g[1] * p.yhat[1];
+                let h = r.loosened.unwrap_or(r.h);
+                assert!(lhs <= h + 1e-6 * (1.0 + h.abs() + lhs.abs()), "{r:?}");
+            }
+        }
+        // A drop onto the dCBF car: the view is the live answer, relaxed, with its loosened rows.
+        let p = sim.poses();
+        sim.set_obstacle(p[4] + 3.0, p[5] + 1.0).ok().unwrap();
+        let view = panel(&sim);
+        assert!(view.live);
+        let qp = sim.qp();
+        assert_eq!(view.slack.unwrap_or(0.0), qp[4 + 1]);
+        if let Some(s) = view.slack {
+            assert!(s > 0.0 && view.rows.iter().any(|r| r.loosened.is_some()));
+        }
+    }
+}
