@@ -8,7 +8,16 @@ let wasm = null;
 const NODE = 0;
 const DCBF = 1;
 const NMPC = 2;
+// The cars' names; with "you drive" the first two are the visitor's (see `setLabels`).
 const LABELS = ['neural ODE', 'dCBF', 'NMPC expert'];
+const MODEL_LABELS = [...LABELS];
+const DRIVER_LABELS = ['you, unfiltered', 'you + dCBF', 'NMPC expert'];
+// The driver's commands while a key is held: steering rate (rad/s) and jerk (m/s³).
+const DRIVE_RATES = { steer: 0.5, jerk: 5 };
+const DRIVE_KEYS = {
+  ArrowLeft: 'left', KeyA: 'left', ArrowRight: 'right', KeyD: 'right',
+  ArrowUp: 'up', KeyW: 'up', ArrowDown: 'down', KeyS: 'down',
+};
 const COLOURS = ['#e8590c', '#1c7ed6', '#868e96'];
 const MODEL_FILES = [
   'models/node/model.json',
@@ -75,6 +84,11 @@ const state = {
   ready: false,
   errors: [],
   view: { w: 0, h: 0 },
+  // The driving keys held (left, right, up, down) and the command last sent.
+  keys: new Set(),
+  command: [0, 0],
+  // p₁, p₂ as the inputs show them (see `showGains`).
+  shownGains: ['', ''],
 };
 
 function randomSeed() {
@@ -130,6 +144,7 @@ async function load() {
     }
   }
   $('barrier').value = state.sim.barrier;
+  showGains();
   controlsFromUrl();
   applyControls();
   writeUrl();
@@ -186,6 +201,29 @@ function controlsFromUrl() {
     if (v === '0' || v === '1') $('ghost').checked = v === '1';
     else bad('ghost', 'must be 0 or 1');
   }
+  if (params.has('drive')) {
+    const v = params.get('drive');
+    if (v === '0' || v === '1') $('drive').checked = v === '1';
+    else bad('drive', 'must be 0 or 1');
+  }
+  for (const key of ['p1', 'p2']) {
+    if (!params.has(key)) continue;
+    const v = Number(params.get(key));
+    if (params.get(key) !== '' && v >= 0.1 && v <= 20) $(key).value = String(v);
+    else bad(key, 'must be a gain from 0.1 to 20');
+  }
+  if (params.has('theta')) {
+    const v = params.get('theta');
+    const q = Number(v);
+    if (v === 'head') {
+      $('theta-mode').value = 'head';
+    } else if (v !== '' && q >= 0.5 && q <= 10) {
+      $('theta-mode').value = 'fixed';
+      $('theta-p').value = String(q);
+    } else {
+      bad('theta', 'must be "head" or a value from 0.5 to 10');
+    }
+  }
 }
 
 /// The current settings into the URL's fragment (replacing the history entry), so that the
@@ -199,7 +237,14 @@ function writeUrl() {
     solver: $('solver').value,
     mode: state.sim.barrier,
     ghost: $('ghost').checked ? '1' : '0',
+    drive: state.sim.driver ? '1' : '0',
   });
+  const g = state.sim.gains();
+  if (g.p[0] !== g.modelP[0] || g.p[1] !== g.modelP[1]) {
+    h.set('p1', String(g.p[0]));
+    h.set('p2', String(g.p[1]));
+  }
+  if (g.thetaPFixed !== null) h.set('theta', String(g.thetaPFixed));
   if (state.vehicleSpeed !== null) h.set('vehicle', String(state.vehicleSpeed));
   history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
 }
@@ -220,6 +265,9 @@ function applyControls() {
   sim.setSpeed(speed());
   sim.setSolver($('solver').value);
   sim.setGhost($('ghost').checked);
+  applyDriver();
+  applyGains();
+  applyThetaP();
   applyVehicleSpeed();
   state.lidarCar = Number($('lidar-car').value);
   $('noise-value').textContent = `${$('noise').value} %`;
@@ -232,6 +280,74 @@ function applyVehicleSpeed() {
   const v = state.sim.obstacle()[4];
   $('vehicle-speed').value = String(v);
   $('vehicle-speed-value').textContent = `${v.toFixed(1)} m/s`;
+}
+
+/// "you drive" into the simulation: the cars' names, the pad, the keys let go.
+function applyDriver() {
+  const on = $('drive').checked;
+  state.sim.setDriver(on);
+  const names = on ? DRIVER_LABELS : MODEL_LABELS;
+  names.forEach((n, i) => { LABELS[i] = n; });
+  $('pad').hidden = !on;
+  state.keys.clear();
+  state.command = [0, 0];
+  $('tally').hidden = !on;
+}
+
+/// p₁, p₂ into the simulation (a change restarts the round); a set the start is outside of is
+/// the binding's error, shown, and the inputs go back to the gains in use.
+function applyGains() {
+  const shown = state.shownGains;
+  if ($('p1').value !== shown[0] || $('p2').value !== shown[1]) {
+    try {
+      state.sim.setGains(Number($('p1').value), Number($('p2').value));
+    } catch (err) {
+      fail(err);
+    }
+  }
+  showGains();
+}
+
+/// The gains in use into the inputs, to three significant digits (the model's are not round);
+/// an input left as shown changes nothing.
+function showGains() {
+  const g = state.sim.gains();
+  state.shownGains = g.p.map((v) => String(Number(v.toPrecision(3))));
+  $('p1').value = state.shownGains[0];
+  $('p2').value = state.shownGains[1];
+}
+
+/// ϑp from the model's head, or fixed at the slider's value (live).
+function applyThetaP() {
+  const fixed = $('theta-mode').value === 'fixed';
+  $('theta-p').disabled = !fixed;
+  $('theta-p-value').textContent = fixed ? $('theta-p').value : 'head';
+  state.sim.setThetaP(fixed ? Number($('theta-p').value) : null);
+}
+
+/// The held driving keys (and pad buttons) as the driver's command.
+function sendCommand() {
+  if (!state.sim?.driver) return;
+  const k = state.keys;
+  const steer = (k.has('left') ? 1 : 0) - (k.has('right') ? 1 : 0);
+  const jerk = (k.has('up') ? 1 : 0) - (k.has('down') ? 1 : 0);
+  const c = [steer * DRIVE_RATES.steer, jerk * DRIVE_RATES.jerk];
+  for (const b of document.querySelectorAll('#pad button')) b.classList.toggle('pressed', k.has(b.dataset.key));
+  if (c[0] === state.command[0] && c[1] === state.command[1]) return;
+  state.command = c;
+  state.sim.drive(c[0], c[1]);
+}
+
+/// A driving key pressed or let go (not while typing in a field).
+function driveKey(e, down) {
+  if (!state.ready || !state.sim.driver) return false;
+  const key = DRIVE_KEYS[e.code];
+  if (!key || e.target.closest?.('input[type="number"], select, textarea')) return false;
+  e.preventDefault();
+  if (down) state.keys.add(key);
+  else state.keys.delete(key);
+  sendCommand();
+  return true;
 }
 
 function newRound(seed) {
@@ -309,7 +425,48 @@ function wireControls() {
     snapCamera();
     writeUrl();
   });
+  $('drive').addEventListener('change', () => {
+    applyDriver();
+    state.roundEnd = null;
+    snapCamera();
+    writeUrl();
+    if ($('drive').checked) showBanner('You are the network: arrows or WASD (or the pad). Orange takes your input as it is, blue through the dCBF filter.', 4, true);
+  });
+  for (const id of ['p1', 'p2']) {
+    $(id).addEventListener('change', () => {
+      applyGains();
+      state.roundEnd = null;
+      snapCamera();
+      writeUrl();
+    });
+  }
+  for (const id of ['theta-mode', 'theta-p']) {
+    $(id).addEventListener('input', () => {
+      applyThetaP();
+      writeUrl();
+    });
+  }
+  for (const b of document.querySelectorAll('#pad button')) {
+    const press = (down) => (e) => {
+      e.preventDefault();
+      if (down) {
+        state.keys.add(b.dataset.key);
+        b.setPointerCapture?.(e.pointerId);
+      } else {
+        state.keys.delete(b.dataset.key);
+      }
+      sendCommand();
+    };
+    b.addEventListener('pointerdown', press(true));
+    for (const type of ['pointerup', 'pointercancel', 'lostpointercapture']) b.addEventListener(type, press(false));
+  }
+  document.addEventListener('keyup', (e) => driveKey(e, false));
+  window.addEventListener('blur', () => {
+    state.keys.clear();
+    sendCommand();
+  });
   document.addEventListener('keydown', (e) => {
+    if (driveKey(e, true)) return;
     if (e.code === 'Space' && e.target === document.body) {
       e.preventDefault();
       togglePlay();
@@ -422,7 +579,8 @@ function pointerUp(e) {
 function roadKey(e) {
   const moves = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, 0.5], ArrowDown: [0, -0.5] };
   const m = moves[e.key];
-  if (!m || !state.ready) return;
+  // With "you drive" the arrows drive (the document's listener); the vehicle is dragged.
+  if (!m || !state.ready || state.sim.driver) return;
   e.preventDefault();
   const k = e.shiftKey ? 5 : 1;
   const [cx, cy] = state.sim.obstacle();
@@ -486,6 +644,7 @@ function frame(now) {
     drawPlots();
     drawQp();
     drawStatus(now);
+    drawTally();
     state.frames.push(now);
     while (state.frames.length > 0 && state.frames[0] < now - 1000) state.frames.shift();
   } catch (err) {
@@ -1165,6 +1324,17 @@ function drawStatus(now) {
   if (banner.hidden === show && state.errors.length === 0) banner.hidden = !show;
 }
 
+/// With "you drive": each of the visitor's cars' counts across the rounds.
+function drawTally() {
+  const el = $('tally');
+  if (!state.sim.driver) return;
+  const t = state.sim.tallies();
+  const part = (i) => `<span style="color:${COLOURS[i]}">${LABELS[i]}</span>: ${t[i].unsafeSamples} samples with b &lt; 0, ` +
+    `${t[i].contacts} touching the vehicle`;
+  const html = `Across ${t[0].rounds} round${t[0].rounds === 1 ? '' : 's'} (${(t[0].samples / 100).toFixed(1)} s): ${part(NODE)} · ${part(DCBF)}`;
+  if (el.innerHTML !== html) el.innerHTML = html;
+}
+
 function escapeHtml(text) {
   return text.replace(/[&<>"]/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;' })[c]);
 }
@@ -1290,6 +1460,11 @@ window.dcbfDemo = Object.freeze({
   /// last drew it.
   get qp() { return state.sim.qpView(); },
   get qpDrawn() { return state.drawn.qp ?? null; },
+  get driver() { return state.sim.driver; },
+  /// The driver's command last sent, [δ̇, ȧ].
+  get command() { return [...state.command]; },
+  get tallies() { return state.sim.tallies(); },
+  get gains() { return state.sim.gains(); },
   /// What the last frame drew of the dCBF car's rows.
   get drawn() { return { ...state.drawn, flashing: [...state.drawn.flashing] }; },
   get obstacle() {

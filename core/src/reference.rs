@@ -26,6 +26,35 @@ impl Reference for ZeroReference {
     }
 }
 
+/// A person's commands, as a page's keys give them: per control, a commanded rate held until
+/// changed, or, where none is commanded (`0`), a return toward rest, `y_j = −centring · u_j`
+/// (the wheel comes back to straight, the acceleration to coasting, as when a driver lets go).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriverReference {
+    /// The commanded rates `(δ̇, ȧ)`; `0` lets that control return toward rest.
+    pub command: [f64; 2],
+    /// The return rate where nothing is commanded, 1/s.
+    pub centring: f64,
+}
+
+impl Default for DriverReference {
+    fn default() -> Self {
+        Self {
+            command: [0.0; 2],
+            centring: 2.0,
+        }
+    }
+}
+
+impl Reference for DriverReference {
+    fn y(&mut self, _t: f64, _x: &[f64], u: &[f64], out: &mut [f64]) {
+        for (j, o) in out.iter_mut().enumerate().take(2) {
+            let c = self.command[j];
+            *o = if c != 0.0 { c } else { -self.centring * u[j] };
+        }
+    }
+}
+
 /// Drives the ego at the obstacle with full authority: steer toward the obstacle's centre and
 /// accelerate flat out, with a rate `y = gain · (u_target − u)` far above what the bounds allow.
 #[derive(Clone, Debug)]

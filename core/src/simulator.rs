@@ -20,7 +20,8 @@ use crate::obstacle::Obstacle;
 use crate::policy::{Policy, PolicyError};
 use crate::qp::QpStatus;
 use crate::reference::{
-    AdversarialReference, RandomReference, Reference, SaturatingReference, ZeroReference,
+    AdversarialReference, DriverReference, RandomReference, Reference, SaturatingReference,
+    ZeroReference,
 };
 use crate::rng::SimRng;
 use crate::safety::Safety;
@@ -76,6 +77,9 @@ pub enum ReferenceSpec {
     Saturating(f64),
     /// `y = 0`.
     Zero,
+    /// A person's commands, changed between periods with [`Simulation::drive`] (see
+    /// [`DriverReference`]); nothing commanded at the start.
+    Driver,
 }
 
 /// The simulation's settings.
@@ -98,6 +102,8 @@ pub struct SimConfig {
 struct PolicyReference {
     policy: Box<Policy>,
     theta_p: Option<f64>,
+    /// A `ϑp` that replaces the head's (see [`Simulation::set_theta_p`]).
+    fixed_theta_p: Option<f64>,
     error: Option<PolicyError>,
 }
 
@@ -108,6 +114,7 @@ enum SimReference {
     Random(Box<RandomReference>),
     Saturating(SaturatingReference),
     Zero(ZeroReference),
+    Driver(DriverReference),
 }
 
 impl Reference for SimReference {
@@ -118,6 +125,7 @@ impl Reference for SimReference {
             Self::Random(r) => r.begin_period(t, x, u),
             Self::Saturating(r) => r.begin_period(t, x, u),
             Self::Zero(r) => r.begin_period(t, x, u),
+            Self::Driver(r) => r.begin_period(t, x, u),
         }
     }
 
@@ -141,12 +149,13 @@ impl Reference for SimReference {
             Self::Random(r) => r.y(t, x, u, out),
             Self::Saturating(r) => r.y(t, x, u, out),
             Self::Zero(r) => r.y(t, x, u, out),
+            Self::Driver(r) => r.y(t, x, u, out),
         }
     }
 
     fn theta_p(&self) -> Option<f64> {
         match self {
-            Self::Policy(p) => p.theta_p,
+            Self::Policy(p) => p.fixed_theta_p.or(p.theta_p),
             _ => None,
         }
     }
@@ -214,6 +223,7 @@ impl Simulation {
                 SimReference::Policy(PolicyReference {
                     policy,
                     theta_p: None,
+                    fixed_theta_p: None,
                     error: None,
                 })
             }
@@ -230,6 +240,7 @@ impl Simulation {
                 [cs.delta_max, cs.accel_max],
             )),
             ReferenceSpec::Zero => SimReference::Zero(ZeroReference),
+            ReferenceSpec::Driver => SimReference::Driver(DriverReference::default()),
         };
         let nmpc = match &cfg.controller {
             Controller::Nmpc(c) => Some(Box::new(
@@ -494,6 +505,69 @@ impl Simulation {
             slack,
             active,
         })
+    }
+
+    /// The person's commands `(δ̇, ȧ)` for the coming periods, with the
+    /// [`ReferenceSpec::Driver`] reference (`0` lets a control return toward rest). Not finite,
+    /// or another reference: an error, and nothing changes.
+    pub fn drive(&mut self, command: [f64; 2]) -> Result<(), SimError> {
+        if command.iter().any(|c| !c.is_finite()) {
+            return Err(SimError::Config(format!(
+                "driver command {command:?}: must be finite"
+            )));
+        }
+        match &mut self.reference {
+            SimReference::Driver(r) => {
+                r.command = command;
+                Ok(())
+            }
+            _ => Err(SimError::Config(
+                "drive: the episode's reference is not the driver's".into(),
+            )),
+        }
+    }
+
+    /// The dCBF gain `ϑp` of the filter from now on: `Some(v)` fixes it (`v > 0`, finite),
+    /// replacing a policy head's; `None` gives it back to the head (a policy with one), else to
+    /// the case study's. A bad value is an error, and nothing changes.
+    pub fn set_theta_p(&mut self, theta_p: Option<f64>) -> Result<(), SimError> {
+        if let Some(v) = theta_p {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(SimError::Config(format!(
+                    "theta_p = {v}: must be a finite number > 0"
+                )));
+            }
+        }
+        match &mut self.reference {
+            SimReference::Policy(p) => p.fixed_theta_p = theta_p,
+            _ => self.filter.params.theta_p = theta_p.unwrap_or(self.cfg.case.theta_p),
+        }
+        Ok(())
+    }
+
+    /// The class-K gains `(p1, p2)` of the filter's chains from now on (each finite and `> 0`).
+    /// The guarantee's start set depends on them: a caller that changes them mid-episode leaves
+    /// it (the page restarts its round). A bad value is an error, and nothing changes.
+    pub fn set_gains(&mut self, p: [f64; 2]) -> Result<(), SimError> {
+        if p.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(SimError::Config(format!(
+                "gains p = {p:?}: must be finite numbers > 0"
+            )));
+        }
+        self.filter.params.p = p.to_vec();
+        Ok(())
+    }
+
+    /// The filter's class-K gains `(p1, p2)` and `ϑp` as last used.
+    pub fn gains(&self) -> ([f64; 2], f64) {
+        let p = &self.filter.params.p;
+        (
+            [
+                p.first().copied().unwrap_or(0.0),
+                p.get(1).copied().unwrap_or(0.0),
+            ],
+            self.filter.params.theta_p,
+        )
     }
 
     /// Keeps the filter's whole QP ([`QpView`]) at each of the last `n` audited samples (the
@@ -895,6 +969,99 @@ mod tests {
         check_view(v);
         s.keep_qp_views(3);
         assert_eq!(s.views.len(), 3);
+    }
+
+    #[test]
+    fn the_driver_reference_follows_its_commands_and_lets_go_toward_rest() {
+        let cs = CaseStudy::default();
+        let start = StartSampler::default().sample_many(&cs, 7, 1).remove(0);
+        let cfg = |controller| SimConfig {
+            case: cs.clone(),
+            lidar: LidarConfig::default(),
+            method: Method::Rk4 { substeps: 10 },
+            controller,
+            safety: Default::default(),
+        };
+        let scenario = Scenario::new(start, 7);
+        let mut s =
+            Simulation::new(cfg(Controller::NeuralOde), &scenario, ReferenceSpec::Driver).unwrap();
+        let (d0, a0) = (s.state()[4], s.state()[5]);
+        s.drive([0.3, -1.0]).unwrap();
+        s.step().unwrap();
+        // u̇ = y: the commanded rates for the whole period.
+        assert!(
+            (s.state()[4] - (d0 + 0.03)).abs() < 1e-12,
+            "{:?}",
+            s.state()
+        );
+        assert!((s.state()[5] - (a0 - 0.1)).abs() < 1e-12, "{:?}", s.state());
+        // Let go of the steering: δ decays as e^{−2t} (RK4, 10 steps: to 1e-9).
+        s.drive([0.0, -1.0]).unwrap();
+        let d1 = s.state()[4];
+        s.step().unwrap();
+        assert!((s.state()[4] - d1 * (-0.2_f64).exp()).abs() < 1e-9);
+        // Bad commands, and commands to a policy's episode, are errors that change nothing.
+        let before = s.state().to_vec();
+        assert!(s.drive([f64::NAN, 0.0]).is_err());
+        let mut z =
+            Simulation::new(cfg(Controller::NeuralOde), &scenario, ReferenceSpec::Zero).unwrap();
+        let err = z.drive([0.1, 0.0]).unwrap_err().to_string();
+        assert!(err.contains("not the driver"), "{err}");
+        assert_eq!(s.state(), &before[..]);
+        // Through the filter the same command is kept inside the bounds' rates.
+        let mut f =
+            Simulation::new(cfg(Controller::Dcbf), &scenario, ReferenceSpec::Driver).unwrap();
+        f.drive([50.0, 0.0]).unwrap();
+        for _ in 0..10 {
+            f.step().unwrap();
+            assert!(f.state()[4] <= cs.delta_max + 1e-9, "{:?}", f.state());
+        }
+    }
+
+    #[test]
+    fn theta_p_and_the_gains_can_be_set_and_given_back() {
+        use crate::policy::{Kind, ModelConfig, Policy};
+        let cs = CaseStudy::default();
+        let start = StartSampler::default().sample_many(&cs, 7, 1).remove(0);
+        let policy = Policy::random(ModelConfig::default_shape(Kind::Dcbf), 3).unwrap();
+        let mut s = Simulation::new(
+            SimConfig {
+                case: cs.clone(),
+                lidar: LidarConfig::default(),
+                method: Method::Rk4 { substeps: 1 },
+                controller: Controller::Dcbf,
+                safety: Default::default(),
+            },
+            &Scenario::new(start, 7),
+            ReferenceSpec::Policy(Box::new(policy)),
+        )
+        .unwrap();
+        s.step().unwrap();
+        let head = s.gains().1;
+        s.set_theta_p(Some(head + 1.5)).unwrap();
+        s.step().unwrap();
+        assert_eq!(
+            s.gains().1,
+            head + 1.5,
+            "the fixed value replaces the head's"
+        );
+        s.set_theta_p(None).unwrap();
+        s.step().unwrap();
+        assert_ne!(s.gains().1, head + 1.5, "the head's again");
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(s.set_theta_p(Some(bad)).is_err());
+            assert!(s.set_gains([bad, 2.0]).is_err());
+        }
+        s.set_gains([1.0, 3.0]).unwrap();
+        s.step().unwrap();
+        assert_eq!(s.gains().0, [1.0, 3.0]);
+        // Without a head: the case study's ϑp unless fixed.
+        let mut r = sim(Controller::Dcbf, 0.0);
+        r.set_theta_p(Some(4.0)).unwrap();
+        r.step().unwrap();
+        assert_eq!(r.gains().1, 4.0);
+        r.set_theta_p(None).unwrap();
+        assert_eq!(r.gains().1, cs.theta_p);
     }
 
     #[test]

@@ -289,6 +289,16 @@ test('a phone: 390 x 844 with touch, nothing wider than the screen, captions who
     const after = await phone.evaluate(() => window.dcbfDemo.obstacle);
     assert.ok(Math.abs(after.x - (start.x - 4)) < 0.5, JSON.stringify({ start, after }));
     assert.ok(Math.abs(after.y - start.y) < 0.5, JSON.stringify({ start, after }));
+    // "you drive" by touch: a finger held on the pad's ▶ is the steering command, lifted it is
+    // none; the pad fits on the screen.
+    await phone.check('#drive');
+    const right = await phone.locator('#pad [data-key="right"]').boundingBox();
+    assert.ok(right.x >= 0 && right.x + right.width <= 390, JSON.stringify(right));
+    const [cx, cy] = [right.x + right.width / 2, right.y + right.height / 2];
+    await touch('touchStart', cx, cy);
+    assert.deepEqual(await phone.evaluate(() => window.dcbfDemo.command), [-0.5, 0]);
+    await touch('touchEnd', 0, 0);
+    assert.deepEqual(await phone.evaluate(() => window.dcbfDemo.command), [0, 0]);
     assert.deepEqual(await phone.evaluate(() => window.dcbfDemo.errors), []);
   } finally {
     await ctx.close();
@@ -699,6 +709,93 @@ test('disk mode: 10 s at 40 % noise from the same start, the paper\'s rows', asy
   await page.selectOption('#barrier', 'footprint');
   await drawnIn('footprint');
   assert.equal(await demo('barrier'), 'footprint');
+});
+
+test('you drive: the keys and the pad give both cars the same command, only the filtered one stays out; the knobs and the URL', async () => {
+  // A page of its own (its keys, its URL, its errors).
+  const page = await browser.newPage({ viewport: { width: 1400, height: 860 } });
+  const demo = (prop) => page.evaluate((p) => window.dcbfDemo[p], prop);
+  try {
+    await page.goto(new URL('?seed=2#drive=1&theta=4&p1=2.5&p2=2.5', url).href);
+    await page.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    assert.equal(await demo('driver'), true);
+    assert.ok(await page.isChecked('#drive'));
+    const g = await demo('gains');
+    assert.deepEqual(g.p, [2.5, 2.5]);
+    assert.equal(g.thetaPFixed, 4);
+    assert.equal(await page.inputValue('#theta-mode'), 'fixed');
+    assert.ok(await page.isVisible('#pad'));
+    assert.ok(await page.isVisible('[data-testid="tally"]'));
+    const cars = await demo('cars');
+    assert.deepEqual(cars.map((c) => c.label), ['you, unfiltered', 'you + dCBF']);
+    // Flat out with the pad (real pointer events: a held button is a held key), from the start,
+    // straight at the vehicle ahead.
+    const up = await page.locator('#pad [data-key="up"]').boundingBox();
+    await page.mouse.move(up.x + up.width / 2, up.y + up.height / 2);
+    await page.mouse.down();
+    assert.deepEqual(await demo('command'), [0, 5]);
+    if (!(await demo('playing'))) await page.click('#play');
+    assert.ok(await page.locator('#pad [data-key="up"].pressed').isVisible());
+    // Until the unfiltered car has entered the disk (8 s at most).
+    await page.waitForFunction(() => window.dcbfDemo.tallies[0].unsafeSamples > 0 || window.dcbfDemo.time > 8, null, { timeout: 30_000, polling: 100 });
+    await page.mouse.up();
+    assert.deepEqual(await demo('command'), [0, 0]);
+    const t = await demo('tallies');
+    results.drive = { tallies: t, gains: await demo('gains') };
+    console.log(`you drive: ${JSON.stringify(t)}`);
+    assert.ok(t[0].unsafeSamples > 0, `the unfiltered car never entered the disk: ${JSON.stringify(t)}`);
+    assert.equal(t[1].unsafeSamples, 0, JSON.stringify(t));
+    assert.equal(t[1].contacts, 0, JSON.stringify(t));
+    // Then steer left with a held key: both cars get [0.5 rad/s, 0]; the unfiltered one integrates it.
+    const d0 = (await demo('cars')).map((c) => c.controls.delta);
+    await page.focus('#road');
+    await page.keyboard.down('ArrowLeft');
+    assert.deepEqual(await demo('command'), [0.5, 0]);
+    const t0 = await demo('time');
+    await page.waitForFunction((t) => window.dcbfDemo.time >= t + 0.3, t0, { timeout: 10_000 });
+    await page.keyboard.up('ArrowLeft');
+    assert.deepEqual(await demo('command'), [0, 0]);
+    const d1 = (await demo('cars')).map((c) => c.controls.delta);
+    assert.ok(d1[0] > d0[0] + 0.1, `unfiltered δ ${d0[0]} → ${d1[0]}`);
+    assert.ok(d1[1] > d0[1], `filtered δ ${d0[1]} → ${d1[1]}`);
+    assert.match(await page.textContent('#tally'), /Across 1 round .*you \+ dCBF: 0 samples with b < 0, 0 touching/);
+    await page.screenshot({ path: join(artifacts, '10-you-drive.png') });
+    // ϑp: the model's head again, then fixed at 6, live (the round goes on).
+    const before = await demo('time');
+    await page.selectOption('#theta-mode', 'head');
+    assert.equal((await demo('gains')).thetaPFixed, null);
+    assert.ok(await page.isDisabled('#theta-p'));
+    await page.selectOption('#theta-mode', 'fixed');
+    await page.fill('#theta-p', '6');
+    await page.dispatchEvent('#theta-p', 'input');
+    await page.waitForFunction(() => window.dcbfDemo.gains.thetaP === 6, null, { timeout: 5_000 });
+    assert.ok((await demo('time')) >= before);
+    assert.match(page.url(), /theta=6/);
+    // p₂ changed: the round restarts, in the URL; a gain outside the range is named.
+    await page.fill('#p2', '3');
+    await page.dispatchEvent('#p2', 'change');
+    assert.deepEqual((await demo('gains')).p, [2.5, 3]);
+    assert.ok((await demo('time')) < 0.2, 'the round restarted');
+    assert.match(page.url(), /p1=2\.5&p2=3/);
+    assert.match(page.url(), /drive=1/);
+    // Off: the models drive again, the pad and the tally go.
+    await page.uncheck('#drive');
+    assert.equal(await demo('driver'), false);
+    assert.ok(await page.isHidden('#pad'));
+    assert.ok(await page.isHidden('[data-testid="tally"]'));
+    assert.deepEqual((await demo('cars')).map((c) => c.label), ['neural ODE', 'dCBF']);
+    assert.match(page.url(), /drive=0/);
+    assert.deepEqual(await demo('errors'), []);
+    await page.goto(new URL('?seed=2#p1=0&theta=x', url).href);
+    await page.reload();
+    await page.waitForFunction(() => window.dcbfDemo?.ready === true, null, { timeout: 30_000 });
+    const errors = await demo('errors');
+    assert.ok(errors.some((e) => e.includes('#p1=0: must be a gain')), JSON.stringify(errors));
+    assert.ok(errors.some((e) => e.includes('#theta=x')), JSON.stringify(errors));
+    assert.deepEqual((await demo('gains')).p, (await demo('gains')).modelP);
+  } finally {
+    await page.close();
+  }
 });
 
 test('in-browser time per control step (reported next to native)', async () => {

@@ -60,6 +60,10 @@ const MAX_OBSTACLE_SPEED: f64 = 40.0;
 const MAX_COORDINATE: f64 = 1e6;
 /// The barrier mode of a new [`Simulation`].
 const DEFAULT_BARRIER: BarrierMode = BarrierMode::Footprint;
+/// Largest |steering rate| (rad/s) and |jerk| (m/s³) a driver may command.
+const MAX_COMMAND: [f64; 2] = [10.0, 100.0];
+/// Range of the class-K gains and of a fixed `ϑp` the page may set.
+const GAIN_RANGE: (f64, f64) = (0.1, 20.0);
 /// QPs the dCBF car keeps (its audited samples): two periods' and a live change's.
 const QP_VIEWS_KEPT: usize = 32;
 /// Starts of the footprint's set drawn for one seed before giving up on one that is also in
@@ -110,6 +114,8 @@ struct Car {
     min_b_items: f64,
     /// Recorded samples at which the ego's rectangle touched the preceding vehicle's.
     contacts: usize,
+    /// Recorded samples with `b < 0`.
+    unsafe_samples: usize,
     /// The ego's length and width, m.
     ego: [f64; 2],
     /// Recorded samples whose QP was relaxed, and the largest slack.
@@ -147,6 +153,7 @@ impl Car {
             min_b: f64::INFINITY,
             min_b_items: f64::INFINITY,
             contacts: 0,
+            unsafe_samples: 0,
             ego: [scene.case.ego_length, scene.case.ego_width],
             relaxed: 0,
             max_slack: 0.0,
@@ -189,6 +196,9 @@ impl Car {
         for s in &self.sim.samples()[from..] {
             self.min_b = self.min_b.min(s.b);
             self.min_b_items = self.min_b_items.min(s.b_items);
+            if s.b < 0.0 {
+                self.unsafe_samples += 1;
+            }
             let vehicle = Rect {
                 cx: s.obstacle[0],
                 cy: s.obstacle[1],
@@ -275,6 +285,47 @@ struct QpPanel<'a> {
     qp: &'a QpView,
 }
 
+/// One car's counts over the rounds since the page's mode last changed
+/// ([`Simulation::tallies`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[serde(rename_all = "camelCase")]
+struct Tally {
+    /// Rounds that ran at least one period (the current one included).
+    rounds: usize,
+    /// Recorded 0.01 s samples.
+    samples: usize,
+    /// Samples with `b < 0`.
+    unsafe_samples: usize,
+    /// Samples at which the car's rectangle touched the vehicle's.
+    contacts: usize,
+}
+
+impl Tally {
+    fn plus(self, car: &Car) -> Self {
+        let ran = car.sim.period() > 0;
+        Self {
+            rounds: self.rounds + usize::from(ran),
+            samples: self.samples + if ran { car.sim.samples().len() } else { 0 },
+            unsafe_samples: self.unsafe_samples + car.unsafe_samples,
+            contacts: self.contacts + car.contacts,
+        }
+    }
+}
+
+/// The dCBF filter's gains as the page shows them ([`Simulation::gains`]).
+#[derive(Serialize)]
+#[serde(rename_all = "camelCase")]
+struct GainsView {
+    /// The class-K gains in use.
+    p: [f64; 2],
+    /// The shipped dCBF model's (what it was trained with).
+    model_p: [f64; 2],
+    /// `ϑp` at the shown sample.
+    theta_p: f64,
+    /// The fixed `ϑp`, or `null` when the model's head gives it.
+    theta_p_fixed: Option<f64>,
+}
+
 /// What every car shares.
 #[derive(Clone, Debug)]
 struct Scene {
@@ -298,6 +349,14 @@ pub struct Simulation {
     cars: Vec<Car>,
     periods: usize,
     display: f64,
+    /// Whether the visitor drives (both ego cars take the driver's commands).
+    driver: bool,
+    /// The class-K gains chosen on the page (`None`: the dCBF model's).
+    gains: Option<[f64; 2]>,
+    /// A fixed `ϑp` chosen on the page (`None`: the model's head).
+    theta_p: Option<f64>,
+    /// Each car's counts over the finished rounds since the mode changed.
+    tally: Vec<Tally>,
 }
 
 impl Simulation {
@@ -327,6 +386,10 @@ impl Simulation {
             cars: Vec::new(),
             periods: 0,
             display: 0.0,
+            driver: false,
+            gains: None,
+            theta_p: None,
+            tally: Vec::new(),
         };
         sim.check_start(mode)?;
         sim.rebuild()?;
@@ -336,8 +399,12 @@ impl Simulation {
     /// Whether the round's start is in `mode`'s start set, with the dCBF model's gains (those
     /// of its filter): the guarantee's precondition.
     fn check_start(&self, mode: BarrierMode) -> Result<(), JsError> {
+        self.check_start_with(mode, self.class_k())
+    }
+
+    /// Whether the round's start is in `mode`'s start set with the class-K gains `p`.
+    fn check_start_with(&self, mode: BarrierMode, p: [f64; 2]) -> Result<(), JsError> {
         let s = &self.scene.scenario;
-        let p = self.models.dcbf.config().gains.p;
         self.scene
             .case
             .check_start(&safety(mode), &s.start.x, &s.start.u, &s.obstacles(), p)
@@ -349,16 +416,31 @@ impl Simulation {
             })
     }
 
-    /// New cars at the start of the current scenario.
+    /// The class-K gains of the dCBF car: the page's choice, else the dCBF model's.
+    fn class_k(&self) -> [f64; 2] {
+        self.gains.unwrap_or(self.models.dcbf.config().gains.p)
+    }
+
+    /// New cars at the start of the current scenario (the round so far counted in the
+    /// tallies): the two models' cars, or with the driver on both cars on the driver's
+    /// commands, the neural-ODE car taking them as they are (`u̇ = y`) and the dCBF car through
+    /// the filter.
     fn rebuild(&mut self) -> Result<(), JsError> {
         let policy = |p: &Policy| ReferenceSpec::Policy(Box::new(p.clone()));
+        let reference = |p: &Policy| {
+            if self.driver {
+                ReferenceSpec::Driver
+            } else {
+                policy(p)
+            }
+        };
         let mut cars = vec![
             Car::new(
                 Controller::NeuralOde,
-                policy(&self.models.node),
+                reference(&self.models.node),
                 &self.scene,
             )?,
-            Car::new(Controller::Dcbf, policy(&self.models.dcbf), &self.scene)?,
+            Car::new(Controller::Dcbf, reference(&self.models.dcbf), &self.scene)?,
         ];
         if self.ghost {
             cars.push(Car::new(
@@ -367,10 +449,24 @@ impl Simulation {
                 &self.scene,
             )?);
         }
+        let dcbf = &mut cars[CAR_DCBF].sim;
+        dcbf.set_gains(self.class_k()).map_err(js)?;
+        dcbf.set_theta_p(self.theta_p).map_err(js)?;
+        self.fold_tallies();
         self.cars = cars;
         self.periods = 0;
         self.display = 0.0;
         Ok(())
+    }
+
+    /// Adds the current cars' counts to the tallies.
+    fn fold_tallies(&mut self) {
+        for (i, car) in self.cars.iter().enumerate() {
+            if self.tally.len() <= i {
+                self.tally.resize(i + 1, Tally::default());
+            }
+            self.tally[i] = self.tally[i].plus(car);
+        }
     }
 
     /// A start drawn with `seed` by the case study's sampler inside both barrier modes' start
@@ -459,8 +555,7 @@ impl Simulation {
     /// A new round from a start drawn with `seed`; noise, solver, speed and ghost are kept.
     pub fn reset(&mut self, seed_value: f64) -> Result<(), JsError> {
         let s = seed(seed_value)?;
-        let gains = self.models.dcbf.config().gains.p;
-        self.scene.scenario = Self::sampled(&self.scene.case, gains, s)?;
+        self.scene.scenario = Self::sampled(&self.scene.case, self.class_k(), s)?;
         self.rebuild()
     }
 
@@ -768,6 +863,113 @@ impl Simulation {
             ],
             None => vec![-1.0, f64::NAN, 0.0, 0.0],
         }
+    }
+
+    /// Turns the driver on or off: with it on, the visitor is the network: both ego cars take
+    /// the commands of [`Self::drive`], the neural-ODE car as they are (`u̇ = y`, no filter) and
+    /// the dCBF car through its filter; off, the two models drive again. The round restarts from
+    /// its start and the tallies start again; choosing the current setting changes nothing.
+    #[wasm_bindgen(js_name = setDriver)]
+    pub fn set_driver(&mut self, on: bool) -> Result<(), JsError> {
+        if on != self.driver {
+            self.driver = on;
+            self.rebuild()?;
+            self.tally.clear();
+        }
+        Ok(())
+    }
+
+    /// Whether the visitor drives.
+    #[wasm_bindgen(getter)]
+    pub fn driver(&self) -> bool {
+        self.driver
+    }
+
+    /// The driver's commands from the next period on: steering rate `δ̇` (rad/s, in
+    /// `[−10, 10]`) and jerk `ȧ` (m/s³, in `[−100, 100]`), the same for both ego cars; `0` lets
+    /// that control return toward rest (the wheel to straight, the acceleration to coasting).
+    /// An error without the driver on.
+    pub fn drive(&mut self, steering_rate: f64, jerk: f64) -> Result<(), JsError> {
+        let c = [
+            in_range(
+                "steeringRate",
+                steering_rate,
+                -MAX_COMMAND[0],
+                MAX_COMMAND[0],
+            )?,
+            in_range("jerk", jerk, -MAX_COMMAND[1], MAX_COMMAND[1])?,
+        ];
+        if !self.driver {
+            return Err(js("drive: the driver is off (setDriver(true) first)"));
+        }
+        for car in &mut self.cars[..=CAR_DCBF] {
+            car.sim.drive(c).map_err(js)?;
+        }
+        Ok(())
+    }
+
+    /// Fixes the dCBF filter's `ϑp` at `value` (in `[0.1, 20]`), live, or with `null` gives it
+    /// back to the model's head (with the driver on, to the case study's 2). The feasibility
+    /// layer's rows use at least its floor of 2 whatever the value.
+    #[wasm_bindgen(js_name = setThetaP)]
+    pub fn set_theta_p(&mut self, value: Option<f64>) -> Result<(), JsError> {
+        let v = match value {
+            Some(v) => Some(in_range("thetaP", v, GAIN_RANGE.0, GAIN_RANGE.1)?),
+            None => None,
+        };
+        self.cars[CAR_DCBF].sim.set_theta_p(v).map_err(js)?;
+        self.theta_p = v;
+        Ok(())
+    }
+
+    /// Sets the dCBF filter's class-K gains `(p1, p2)` (each in `[0.1, 20]`). The guarantee's
+    /// start set depends on them, so the round restarts from its start (an error, and nothing
+    /// changes, when the start is outside the set with the new gains); the next rounds' starts are
+    /// drawn with them. The model's gains (`gains().modelP`) give its own back.
+    #[wasm_bindgen(js_name = setGains)]
+    pub fn set_gains(&mut self, p1: f64, p2: f64) -> Result<(), JsError> {
+        let p = [
+            in_range("p1", p1, GAIN_RANGE.0, GAIN_RANGE.1)?,
+            in_range("p2", p2, GAIN_RANGE.0, GAIN_RANGE.1)?,
+        ];
+        if p != self.class_k() {
+            self.check_start_with(self.scene.safety.barrier, p)?;
+            self.gains = Some(p);
+            self.rebuild()?;
+        }
+        Ok(())
+    }
+
+    /// The dCBF filter's gains: `{p: [p1, p2], modelP, thetaP (at the shown sample),
+    /// thetaPFixed (null: the model's head)}`.
+    pub fn gains(&self) -> Result<JsValue, JsError> {
+        let (p, theta_p) = self.dcbf().sim.gains();
+        let view = GainsView {
+            p,
+            model_p: self.models.dcbf.config().gains.p,
+            theta_p,
+            theta_p_fixed: self.theta_p,
+        };
+        view.serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+            .map_err(|e| js(format!("the gains: {e}")))
+    }
+
+    /// Each ego car's counts over the rounds since the driver was last turned on or off, the
+    /// current round included: `[{rounds, samples, unsafeSamples, contacts}]` (recorded 0.01 s
+    /// samples; `unsafeSamples` those with `b < 0`, `contacts` those at which its rectangle
+    /// touched the vehicle's).
+    pub fn tallies(&self) -> Result<JsValue, JsError> {
+        let all: Vec<Tally> = (0..self.cars.len())
+            .map(|i| {
+                self.tally
+                    .get(i)
+                    .copied()
+                    .unwrap_or_default()
+                    .plus(&self.cars[i])
+            })
+            .collect();
+        all.serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+            .map_err(|e| js(format!("the tallies: {e}")))
     }
 
     /// The dCBF car's QP at the display time (or its answer to a live change), whole, in the

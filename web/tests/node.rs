@@ -543,3 +543,116 @@ mod qp_view {
         }
     }
 }
+
+/// Being the network, and the filter's knobs.
+#[cfg(target_arch = "wasm32")]
+mod driver_and_knobs {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Deserialize, Debug, Clone, Copy, PartialEq)]
+    #[serde(rename_all = "camelCase")]
+    struct Tally {
+        rounds: usize,
+        samples: usize,
+        unsafe_samples: usize,
+        contacts: usize,
+    }
+
+    #[derive(Deserialize, Debug)]
+    #[serde(rename_all = "camelCase")]
+    struct Gains {
+        p: [f64; 2],
+        model_p: [f64; 2],
+        theta_p: f64,
+        theta_p_fixed: Option<f64>,
+    }
+
+    fn tallies(sim: &Simulation) -> Vec<Tally> {
+        serde_wasm_bindgen::from_value(sim.tallies().ok().unwrap()).unwrap()
+    }
+
+    fn gains(sim: &Simulation) -> Gains {
+        serde_wasm_bindgen::from_value(sim.gains().ok().unwrap()).unwrap()
+    }
+
+    #[wasm_bindgen_test]
+    fn the_driver_steers_both_cars_and_only_the_filtered_one_stays_safe() {
+        let models = models();
+        let mut sim = Simulation::new(&models, 2.0).ok().unwrap();
+        assert!(sim.drive(0.1, 0.0).is_err(), "the driver is off");
+        sim.set_driver(true).ok().unwrap();
+        assert!(sim.driver() && sim.time() == 0.0);
+        let start = sim.controls();
+        // Full left for half a second: both cars get the same command.
+        sim.drive(0.4, 0.0).ok().unwrap();
+        run_for(&mut sim, 0.5);
+        let u = sim.controls();
+        assert!((u[0] - (start[0] + 0.2)).abs() < 1e-6, "u̇ = y: {u:?}");
+        assert!(u[2] > start[2], "the filtered car steers left too: {u:?}");
+        // Then, from the start again, the vehicle stopped 30 m ahead of the unfiltered car, the
+        // wheel let go and the throttle flat out for 8 s: the unfiltered car runs into the disk, the filtered one
+        // never does.
+        sim.restart().ok().unwrap();
+        let p = sim.poses();
+        let (x, y, heading) = (p[0], p[1], p[2]);
+        sim.set_obstacle_speed(0.0).ok().unwrap();
+        sim.set_obstacle(x + 30.0 * heading.cos(), y + 30.0 * heading.sin())
+            .ok()
+            .unwrap();
+        sim.drive(0.0, 20.0).ok().unwrap();
+        sim.set_speed(20.0).ok().unwrap();
+        run_for(&mut sim, 8.0);
+        let t = tallies(&sim);
+        assert_eq!(t.len(), 2);
+        assert!(t[0].unsafe_samples > 0, "{t:?}");
+        assert_eq!(t[1].unsafe_samples, 0, "{t:?}");
+        assert_eq!(t[1].contacts, 0, "{t:?}");
+        assert!(sim.min_barriers()[CAR_DCBF] >= SAFE);
+        // The tallies run across rounds, and start again when the driver is turned off.
+        sim.reset(5.0).ok().unwrap();
+        run_for(&mut sim, 1.0);
+        let again = tallies(&sim);
+        assert_eq!(again[0].rounds, 3);
+        assert!(again[0].samples > t[0].samples && again[0].unsafe_samples >= t[0].unsafe_samples);
+        sim.set_driver(false).ok().unwrap();
+        assert_eq!(tallies(&sim)[0].rounds, 0);
+        for bad in [f64::NAN, 11.0, -11.0] {
+            sim.set_driver(true).ok().unwrap();
+            assert!(sim.drive(bad, 0.0).is_err());
+        }
+    }
+
+    #[wasm_bindgen_test]
+    fn theta_p_is_live_and_the_gains_restart_the_round() {
+        let models = models();
+        let mut sim = Simulation::new(&models, 1.0).ok().unwrap();
+        sim.set_speed(5.0).ok().unwrap();
+        run_for(&mut sim, 0.5);
+        let g = gains(&sim);
+        assert_eq!(g.p, g.model_p);
+        assert_eq!(g.theta_p_fixed, None);
+        sim.set_theta_p(Some(7.5)).ok().unwrap();
+        let t = sim.time();
+        run_for(&mut sim, 0.3);
+        assert!(sim.time() > t, "live: the round goes on");
+        let g = gains(&sim);
+        assert_eq!((g.theta_p, g.theta_p_fixed), (7.5, Some(7.5)));
+        sim.set_theta_p(None).ok().unwrap();
+        run_for(&mut sim, 0.3);
+        assert_ne!(gains(&sim).theta_p, 7.5);
+        sim.set_gains(1.5, 2.5).ok().unwrap();
+        assert_eq!(sim.time(), 0.0, "the round restarted");
+        assert_eq!(gains(&sim).p, [1.5, 2.5]);
+        run_for(&mut sim, 1.0);
+        assert!(sim.min_barriers()[CAR_DCBF] >= SAFE);
+        // New rounds are drawn inside the start set of the gains in use.
+        sim.reset(9.0).ok().unwrap();
+        assert_eq!(gains(&sim).p, [1.5, 2.5]);
+        for (a, b) in [(0.0, 2.0), (2.0, f64::NAN), (25.0, 2.0)] {
+            assert!(sim.set_gains(a, b).is_err());
+        }
+        assert!(sim.set_theta_p(Some(0.0)).is_err());
+        assert_eq!(gains(&sim).p, [1.5, 2.5]);
+    }
+}
