@@ -36,10 +36,6 @@ const TIME_POINTS = 150; // control steps in the compute-time plot
 const ROUND_PAUSE = 1.5; // s between the end of a round and the next one
 const BRING_AHEAD = 35; // m ahead of the leading car where "bring ahead" puts the vehicle
 const FLASH_MS = 1500; // how long a car flashes after a relaxed QP sample
-const ITEM_NAMES = {
-  footprint: ['front-left', 'front-right', 'rear-left', 'rear-right'],
-  disk: ['centre'],
-};
 const MODE_TEXT = {
   footprint: 'footprint: its four corners outside the enlarged disk (the whole car off the vehicle)',
   disk: "disk: its centre outside the paper's disk",
@@ -277,7 +273,7 @@ function applyControls() {
 /// The chosen vehicle speed into the simulation, or the round's own into the slider.
 function applyVehicleSpeed() {
   if (state.vehicleSpeed !== null) state.sim.setObstacleSpeed(state.vehicleSpeed);
-  const v = state.sim.obstacle()[4];
+  const v = state.sim.obstacle().speed;
   $('vehicle-speed').value = String(v);
   $('vehicle-speed-value').textContent = `${v.toFixed(1)} m/s`;
 }
@@ -499,8 +495,8 @@ function resize() {
 }
 
 function cameraTarget() {
-  const p = state.sim.poses();
-  const x = (p[NODE * 4] + p[DCBF * 4]) / 2;
+  const cars = state.sim.cars();
+  const x = (cars[NODE].pose.px + cars[DCBF].pose.px) / 2;
   return x + 0.15 * (state.view.w / state.camera.scale);
 }
 
@@ -532,7 +528,7 @@ function pointerWorld(e) {
 // ---------------------------------------------------------------- dragging the preceding vehicle
 
 function overObstacle(x, y) {
-  const [cx, cy, length, width] = state.sim.obstacle();
+  const { cx, cy, length, width } = state.sim.obstacle();
   const margin = 1.5;
   return Math.abs(x - cx) <= length / 2 + margin && Math.abs(y - cy) <= width / 2 + margin;
 }
@@ -540,7 +536,7 @@ function overObstacle(x, y) {
 function pointerDown(e) {
   const [x, y] = pointerWorld(e);
   if (!overObstacle(x, y)) return;
-  const [cx, cy] = state.sim.obstacle();
+  const { cx, cy } = state.sim.obstacle();
   state.drag = { id: e.pointerId, dx: x - cx, dy: y - cy, x: cx, y: cy };
   $('road').setPointerCapture(e.pointerId);
   $('road').className = 'grabbing';
@@ -565,8 +561,7 @@ function pointerUp(e) {
   state.sim.setObstacle(d.x, d.y);
   state.drag = null;
   $('road').className = 'grab';
-  const b = state.sim.barriers();
-  const inside = [...b].map((v, i) => [v, i]).filter(([v]) => v < 0);
+  const inside = state.sim.cars().map((c, i) => [c.b, i]).filter(([v]) => v < 0);
   if (inside.length > 0) {
     const who = inside.map(([v, i]) => `${LABELS[i]} (b = ${v.toFixed(1)} m²)`).join(', ');
     showBanner(`Dropped inside the unsafe set of: ${who}. The guarantee needs a safe start, so ` +
@@ -583,7 +578,7 @@ function roadKey(e) {
   if (!m || !state.ready || state.sim.driver) return;
   e.preventDefault();
   const k = e.shiftKey ? 5 : 1;
-  const [cx, cy] = state.sim.obstacle();
+  const { cx, cy } = state.sim.obstacle();
   try {
     state.sim.setObstacle(cx + k * m[0], cy + k * m[1]);
   } catch (err) {
@@ -594,15 +589,13 @@ function roadKey(e) {
 /// Puts the preceding vehicle back in the ego lane ahead of the cars (once they have passed it,
 /// or when it has run off the view).
 function bringAhead() {
-  const p = state.sim.poses();
-  let lead = -Infinity;
-  for (let i = 0; i < state.sim.carCount; i++) lead = Math.max(lead, p[4 * i]);
+  const lead = Math.max(...state.sim.cars().map((c) => c.pose.px));
   state.sim.setObstacle(lead + BRING_AHEAD, 0);
 }
 
 /// Shows the "bring ahead" button, on the side where the preceding vehicle left the view.
 function drawBring() {
-  const [cx, , length] = state.sim.obstacle();
+  const { cx, length } = state.sim.obstacle();
   const [sx] = toScreen(cx, 0);
   const half = (length / 2) * state.camera.scale;
   const side = sx + half < 0 ? 'behind' : sx - half > state.view.w ? 'ahead' : null;
@@ -673,11 +666,11 @@ function step(dt, now) {
 /// A relaxed QP sample (new since the last frame, or the one shown now) starts a car's flash.
 function trackRelaxations(now) {
   const sim = state.sim;
-  const qp = sim.qp();
+  const cars = sim.cars();
   const r = state.relax;
-  for (let i = 0; i < sim.carCount; i++) {
-    const samples = qp[4 * i + 2];
-    const fresh = samples > (r.seen[i] ?? 0) || qp[4 * i] > 0;
+  for (let i = 0; i < cars.length; i++) {
+    const samples = cars[i].qp.relaxedSamples;
+    const fresh = samples > (r.seen[i] ?? 0) || cars[i].qp.relaxed;
     r.seen[i] = samples;
     r.flashes[i] ??= 0;
     r.until[i] ??= 0;
@@ -759,7 +752,7 @@ function drawRoad(now) {
   ctx.lineDashOffset = 0;
 
   // The dCBF's safety disk: b < 0 inside.
-  const [dx, dy, r] = sim.disk();
+  const { cx: dx, cy: dy, radius: r } = sim.disk();
   const [sx, sy] = toScreen(dx, dy);
   ctx.beginPath();
   ctx.arc(sx, sy, r * s, 0, 2 * Math.PI);
@@ -776,7 +769,8 @@ function drawRoad(now) {
   // Footprint mode: the enlarged disk the dCBF car's corners are kept outside (same centre,
   // radius √(r² + (L/2)²)), which keeps its whole rectangle outside the red disk.
   const footprint = sim.barrier === 'footprint';
-  const [ix, iy, ir] = sim.itemDisk();
+  const rows = sim.rows();
+  const { cx: ix, cy: iy, radius: ir } = rows.itemDisk;
   if (footprint) {
     const [isx, isy] = toScreen(ix, iy);
     ctx.beginPath();
@@ -792,9 +786,9 @@ function drawRoad(now) {
 
   // LiDAR rays of the selected car.
   const car = Math.min(state.lidarCar, sim.carCount - 1);
-  const p = sim.poses();
+  const cars = sim.cars();
   const ends = sim.rayEnds(car);
-  const [ox, oy] = toScreen(p[car * 4], p[car * 4 + 1]);
+  const [ox, oy] = toScreen(cars[car].pose.px, cars[car].pose.py);
   ctx.strokeStyle = hexAlpha(COLOURS[car], 0.35);
   ctx.lineWidth = 1;
   ctx.beginPath();
@@ -813,18 +807,16 @@ function drawRoad(now) {
   }
 
   // The preceding vehicle.
-  const [cx, cy, length, width, v] = sim.obstacle();
+  const { cx, cy, length, width, speed: v } = sim.obstacle();
   vehicle(ctx, cx, cy, 0, length, width, state.drag ? '#343a40' : '#495057', 1);
   const [lx, ly] = toScreen(cx, cy - width / 2);
   label(ctx, `preceding, ${v.toFixed(0)} m/s${state.drag ? '' : ' — drag me'}`, lx, ly + 14, '#212529', 'center');
 
   // The ego cars (the ghost first, under the others).
-  const b = sim.barriers();
-  const qp = sim.qp();
-  const items = sim.items();
+  const items = rows.items;
   const flashing = [];
   for (const i of order(sim.carCount)) {
-    const [px, py, theta] = [p[i * 4], p[i * 4 + 1], p[i * 4 + 2]];
+    const { px, py, theta } = cars[i].pose;
     vehicle(ctx, px, py, theta, EGO_SIZE.length, EGO_SIZE.width, COLOURS[i], i === NMPC ? 0.55 : 1);
     if (i === DCBF) drawItems(ctx, items, [ix, iy, ir]);
     const flash = now < (state.relax.until[i] ?? 0);
@@ -833,28 +825,25 @@ function drawRoad(now) {
     // Labels above the cars; the ghost's below it, as it often drives right next to the dCBF.
     const below = i === NMPC;
     const [tx, ty] = toScreen(px, py + (below ? -1 : 1) * (EGO_SIZE.width / 2));
-    let text = `${LABELS[i]}  b = ${b[i].toFixed(1)}`;
-    if (qp[4 * i + 2] > 0) text += ` · QP relaxed ×${qp[4 * i + 2]}`;
-    const bad = b[i] < 0 || flash || (i === DCBF && footprint && minItem(items) < 0);
+    let text = `${LABELS[i]}  b = ${cars[i].b.toFixed(1)}`;
+    if (cars[i].qp.relaxedSamples > 0) text += ` · QP relaxed ×${cars[i].qp.relaxedSamples}`;
+    const bad = cars[i].b < 0 || flash || (i === DCBF && footprint && minItem(items) < 0);
     label(ctx, text, tx, below ? ty + 14 : ty - 6, bad ? '#c92a2a' : COLOURS[i], 'center');
   }
   state.drawn.flashing = flashing.map(Boolean);
 }
 
 function minItem(items) {
-  let m = Infinity;
-  for (let k = 2; k < items.length; k += 4) m = Math.min(m, items[k]);
-  return m;
+  return Math.min(...items.map((it) => it.b));
 }
 
 /// The dCBF car's safety items, one QP row each (its corners, or its centre in disk mode): a
 /// dot, highlighted with a line to its disk while its row is active in the QP.
 function drawItems(ctx, items, [cx, cy, r]) {
   let active = 0;
-  for (let k = 0; k < items.length; k += 4) {
-    const [x, y, bq, on] = [items[k], items[k + 1], items[k + 2], items[k + 3]];
+  for (const { x, y, b: bq, active: on } of items) {
     const [sx, sy] = toScreen(x, y);
-    if (on > 0) {
+    if (on) {
       active += 1;
       const d = Math.hypot(x - cx, y - cy) || 1;
       const [ex, ey] = toScreen(cx + ((x - cx) * r) / d, cy + ((y - cy) * r) / d);
@@ -866,14 +855,14 @@ function drawItems(ctx, items, [cx, cy, r]) {
       ctx.stroke();
     }
     ctx.beginPath();
-    ctx.arc(sx, sy, on > 0 ? 5 : 3, 0, 2 * Math.PI);
-    ctx.fillStyle = on > 0 ? '#fab005' : bq < 0 ? '#e03131' : '#ffffff';
+    ctx.arc(sx, sy, on ? 5 : 3, 0, 2 * Math.PI);
+    ctx.fillStyle = on ? '#fab005' : bq < 0 ? '#e03131' : '#ffffff';
     ctx.fill();
-    ctx.strokeStyle = on > 0 ? '#c92a2a' : '#0b4f8a';
-    ctx.lineWidth = on > 0 ? 2 : 1.2;
+    ctx.strokeStyle = on ? '#c92a2a' : '#0b4f8a';
+    ctx.lineWidth = on ? 2 : 1.2;
     ctx.stroke();
   }
-  state.drawn = { ...state.drawn, barrier: state.sim.barrier, items: items.length / 4, activeItems: active, itemRadius: r, enlargedDisk: state.sim.barrier === 'footprint' };
+  state.drawn = { ...state.drawn, barrier: state.sim.barrier, items: items.length, activeItems: active, itemRadius: r, enlargedDisk: state.sim.barrier === 'footprint' };
 }
 
 /// A relaxed QP: a pulsing red ring around the car and a tag.
@@ -970,7 +959,7 @@ function drawPlots() {
     ticks: [-400, -100, -25, 0, 25, 100, 400, 900, 1600].filter((v) => v >= lo && v <= hi),
     lines: [{ v: 0, colour: '#e03131', dash: [] }],
   });
-  const [deltaMax, accelMax] = sim.bounds();
+  const { deltaMax, accelMax } = sim.bounds();
   plot($('plot-delta'), {
     x: [t0, t0 + PLOT_WINDOW],
     y: [-deltaMax * 1.2, deltaMax * 1.2],
@@ -1101,11 +1090,8 @@ const QP_COLOURS = { barrier: '#1971c2', feasibility: '#9c36b5', bound: '#868e96
 const CONTROL_NAMES = ['δ̇', 'ȧ'];
 
 /// What a row of the QP is called on the page.
-function rowName(role) {
-  if (role.kind === 'barrier') {
-    const names = ITEM_NAMES[state.sim.barrier] ?? [];
-    return `dCBF, ${names[role.item] ?? `item ${role.item}`}`;
-  }
+function rowName(role, names) {
+  if (role.kind === 'barrier') return `dCBF, ${names[role.item] ?? `item ${role.item}`}`;
   if (role.kind === 'bound') return `bound, ${CONTROL_NAMES[role.control]} ${role.upper ? '≤' : '≥'}`;
   return `feasibility ${role.index + 1}`;
 }
@@ -1253,7 +1239,8 @@ function drawQp() {
 function drawQpText(v) {
   const f = (x) => (Math.abs(x) < 5e-4 ? '0.000' : x.toFixed(3));
   const pair = (p) => `(${f(p[0])}, ${f(p[1])})`;
-  const active = v.rows.filter((r) => r.active).map((r) => rowName(r.role));
+  const names = state.sim.rows().items.map((it) => it.name);
+  const active = v.rows.filter((r) => r.active).map((r) => rowName(r.role, names));
   const status = v.slack === null ? 'solved' : `relaxed, slack ${v.slack.toExponential(2)}`;
   const law = v.law ? ` · backup “${v.law}”` : '';
   const text = `t = ${v.t.toFixed(2)} s${v.live ? ' (after your change)' : ''} · y = ${pair(v.y)} → ŷ = ${pair(v.yhat)} · ` +
@@ -1265,7 +1252,7 @@ function drawQpText(v) {
     const at = f(r.g[0] * v.yhat[0] + r.g[1] * v.yhat[1]);
     const cls = [r.active ? 'active' : '', r.loosened !== null ? 'loosened' : ''].join(' ').trim();
     const held = r.loosened !== null ? ` (held to ${f(r.loosened)})` : '';
-    return `<tr class="${cls}" data-kind="${r.role.kind}"><td>${escapeHtml(rowName(r.role))}</td><td>${g}${held}</td><td>${at}${r.active ? ' active' : ''}</td></tr>`;
+    return `<tr class="${cls}" data-kind="${r.role.kind}"><td>${escapeHtml(rowName(r.role, names))}</td><td>${g}${held}</td><td>${at}${r.active ? ' active' : ''}</td></tr>`;
   }).join('');
   const body = $('qp-rows').tBodies[0];
   if (body.innerHTML !== html) body.innerHTML = html;
@@ -1275,42 +1262,37 @@ function drawQpText(v) {
 
 function drawStatus(now) {
   const sim = state.sim;
-  const b = sim.barriers();
-  const minB = sim.minBarriers();
-  const qp = sim.qp();
-  const minItems = sim.minItemBarriers();
-  const contacts = sim.contacts();
+  const cars = sim.cars();
   const parts = [`<span>t = ${sim.time.toFixed(1)} / ${sim.duration.toFixed(0)} s · seed ${sim.seed} · ${sim.solver} · ${sim.barrier} rows</span>`];
   for (let i = 0; i < sim.carCount; i++) {
-    const cls = minB[i] < -1e-3 ? 'unsafe' : 'ok';
-    let text = `<span><span class="car" style="color:${COLOURS[i]}">${LABELS[i]}</span> b = ${b[i].toFixed(1)}, ` +
-      `min <span class="${cls}">${minB[i].toFixed(2)}</span>`;
+    const c = cars[i];
+    const cls = c.minB < -1e-3 ? 'unsafe' : 'ok';
+    let text = `<span><span class="car" style="color:${COLOURS[i]}">${LABELS[i]}</span> b = ${c.b.toFixed(1)}, ` +
+      `min <span class="${cls}">${c.minB.toFixed(2)}</span>`;
     if (i === DCBF) {
       if (sim.barrier === 'footprint') {
-        const c = minItems[i] < -1e-3 ? 'unsafe' : 'ok';
-        text += ` · corners min <span class="${c}">${minItems[i].toFixed(2)}</span>`;
+        const k = c.minBItems < -1e-3 ? 'unsafe' : 'ok';
+        text += ` · corners min <span class="${k}">${c.minBItems.toFixed(2)}</span>`;
       }
-      const relaxed = qp[4 * i] > 0;
+      const relaxed = c.qp.relaxed;
       text += relaxed
-        ? ` · <span class="unsafe">QP relaxed, slack ${qp[4 * i + 1].toExponential(1)}</span>`
+        ? ` · <span class="unsafe">QP relaxed, slack ${c.qp.slack.toExponential(1)}</span>`
         : ' · QP solved';
       // The round's count of recorded 0.01 s samples whose QP was relaxed: always shown.
-      const n = qp[4 * i + 2];
+      const n = c.qp.relaxedSamples;
       const title = 'title="recorded 0.01 s samples of this round whose QP was relaxed"';
       text += n > 0
-        ? ` <span class="relax-count bad" ${title}>${n} relaxed samples, max slack ${qp[4 * i + 3].toExponential(1)}</span>`
+        ? ` <span class="relax-count bad" ${title}>${n} relaxed samples, max slack ${c.qp.maxSlack.toExponential(1)}</span>`
         : ` <span class="relax-count${relaxed ? ' bad' : ''}" ${title}>0 relaxed samples</span>`;
-      const [rows, bounds, feas] = sim.activeRows();
-      const f = sim.feasibility();
-      text += ` · active rows: ${rows} dCBF, ${bounds} bound, ${feas} feasibility`;
-      if (f[0] >= 0) text += ` · backup “${escapeHtml(sim.backupLaw)}”`;
-      if (f[2] > 0) text += ` · <span class="unsafe">${f[2]} uncertified periods</span>`;
+      const { active, feasibility: f } = sim.rows();
+      text += ` · active rows: ${active.barrier} dCBF, ${active.bound} bound, ${active.feasibility} feasibility`;
+      if (f.lawIndex !== null) text += ` · backup “${escapeHtml(f.law)}”`;
+      if (f.uncertifiedPeriods > 0) text += ` · <span class="unsafe">${f.uncertifiedPeriods} uncertified periods</span>`;
     }
-    if (contacts[2 * i] > 0) text += ` · <span class="unsafe">touched the vehicle (${contacts[2 * i]} samples)</span>`;
-    if (contacts[2 * i + 1] > 0 && !state.touching[i]) announce(`${LABELS[i]} touched the vehicle`);
-    state.touching[i] = contacts[2 * i + 1] > 0;
-    const err = sim.carError(i);
-    if (err) text += ` · <span class="unsafe">stopped: ${escapeHtml(err)}</span>`;
+    if (c.contacts.samples > 0) text += ` · <span class="unsafe">touched the vehicle (${c.contacts.samples} samples)</span>`;
+    if (c.contacts.touching && !state.touching[i]) announce(`${LABELS[i]} touched the vehicle`);
+    state.touching[i] = c.contacts.touching;
+    if (c.error) text += ` · <span class="unsafe">stopped: ${escapeHtml(c.error)}</span>`;
     parts.push(`${text}</span>`);
   }
   const html = parts.join('');
@@ -1357,65 +1339,46 @@ function lidarSummary() {
 }
 
 function carsNow() {
-  const sim = state.sim;
-  const p = sim.poses();
-  const u = sim.controls();
-  const b = sim.barriers();
-  const minB = sim.minBarriers();
-  const qp = sim.qp();
-  const minItems = sim.minItemBarriers();
-  const contacts = sim.contacts();
-  const cars = [];
-  for (let i = 0; i < sim.carCount; i++) {
-    cars.push({
-      label: LABELS[i],
-      b: b[i],
-      minB: minB[i],
-      minBItems: minItems[i],
-      contacts: contacts[2 * i],
-      touching: contacts[2 * i + 1] > 0,
-      pose: { px: p[4 * i], py: p[4 * i + 1], theta: p[4 * i + 2], v: p[4 * i + 3] },
-      controls: { delta: u[2 * i], a: u[2 * i + 1] },
-      qp: { relaxed: qp[4 * i] > 0, slack: qp[4 * i + 1], relaxedSamples: qp[4 * i + 2], maxSlack: qp[4 * i + 3] },
-      error: sim.carError(i) ?? null,
-    });
-  }
-  return cars;
+  return state.sim.cars().map((c, i) => ({
+    label: LABELS[i],
+    b: c.b,
+    minB: c.minB,
+    minBItems: c.minBItems,
+    contacts: c.contacts.samples,
+    touching: c.contacts.touching,
+    pose: c.pose,
+    controls: c.controls,
+    qp: c.qp,
+    error: c.error,
+  }));
 }
 
 /// The dCBF car's rows now: its items (with whether each row is active), their disk, the active
 /// rows of its QP and the feasibility layer.
 function dcbfNow() {
-  const sim = state.sim;
-  const items = sim.items();
-  const names = ITEM_NAMES[sim.barrier];
-  const list = [];
-  for (let k = 0; k < items.length; k += 4) {
-    list.push({ name: names[k / 4], x: items[k], y: items[k + 1], b: items[k + 2], active: items[k + 3] > 0 });
-  }
-  const [x, y, r] = sim.itemDisk();
-  const [rows, bounds, feasibility] = sim.activeRows();
-  const f = sim.feasibility();
+  const r = state.sim.rows();
+  const f = r.feasibility;
   return {
-    barrier: sim.barrier,
-    items: list,
-    itemDisk: { x, y, r },
-    activeRows: { dcbf: rows, bounds, feasibility },
-    feasibility: { law: f[0] >= 0 ? sim.backupLaw : null, score: f[1], uncertifiedPeriods: f[2], rows: f[3] },
+    barrier: r.mode,
+    items: r.items,
+    itemDisk: { x: r.itemDisk.cx, y: r.itemDisk.cy, r: r.itemDisk.radius },
+    activeRows: { dcbf: r.active.barrier, bounds: r.active.bound, feasibility: r.active.feasibility },
+    feasibility: { law: f.lawIndex !== null ? f.law : null, score: f.score ?? NaN, uncertifiedPeriods: f.uncertifiedPeriods, rows: f.rows },
   };
 }
 
 function relaxationsNow() {
   const sim = state.sim;
-  const qp = sim.qp();
+  const readings = sim.cars();
   const now = performance.now();
   const cars = [];
-  for (let i = 0; i < sim.carCount; i++) {
+  for (let i = 0; i < readings.length; i++) {
+    const qp = readings[i].qp;
     cars.push({
       label: LABELS[i],
-      samples: qp[4 * i + 2],
-      maxSlack: qp[4 * i + 3],
-      now: qp[4 * i] > 0,
+      samples: qp.relaxedSamples,
+      maxSlack: qp.maxSlack,
+      now: qp.relaxed,
       flashing: now < (state.relax.until[i] ?? 0),
       flashes: state.relax.flashes[i] ?? 0,
     });
@@ -1465,10 +1428,18 @@ window.dcbfDemo = Object.freeze({
   get command() { return [...state.command]; },
   get tallies() { return state.sim.tallies(); },
   get gains() { return state.sim.gains(); },
+  /// Every named reading of the bindings as they hand it out.
+  readings() {
+    const sim = state.sim;
+    return {
+      cars: sim.cars(), rows: sim.rows(), obstacle: sim.obstacle(), disk: sim.disk(), bounds: sim.bounds(),
+      qp: sim.qpView(), tallies: sim.tallies(), gains: sim.gains(),
+    };
+  },
   /// What the last frame drew of the dCBF car's rows.
   get drawn() { return { ...state.drawn, flashing: [...state.drawn.flashing] }; },
   get obstacle() {
-    const [x, y, length, width, speed] = state.sim.obstacle();
+    const { cx: x, cy: y, length, width, speed } = state.sim.obstacle();
     return { x, y, length, width, speed };
   },
   /// The client (viewport CSS pixel) coordinates of the world point (x, y), m.

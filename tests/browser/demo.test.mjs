@@ -309,8 +309,30 @@ test('the bundle ships TypeScript declarations of the bindings', async () => {
   const r = await fetch(new URL('pkg/dcbf_web.d.ts', url));
   assert.equal(r.status, 200);
   const dts = await r.text();
-  for (const name of ['class Simulation', 'class Models', 'timeControlPeriodsIn', 'setObstacle(x: number, y: number): void']) {
+  for (const name of [
+    'class Simulation', 'class Models', 'timeControlPeriodsIn', 'setObstacle(x: number, y: number): void',
+    'cars(): CarReading[]', 'rows(): RowsReading', 'obstacle(): VehicleReading', 'qpView(): QpPanel | null',
+    'tallies(): Tally[]', 'gains(): GainsReading',
+    'fromScenario(models: Models, scenario: Uint8Array | string | ScenarioFile',
+  ]) {
     assert.ok(dts.includes(name), `dcbf_web.d.ts lacks ${name}`);
+  }
+  // The declared interfaces name exactly the fields the bindings hand out.
+  const fields = (name) => {
+    const m = dts.match(new RegExp(`export interface ${name} \\{([\\s\\S]*?)\\n?\\}\\n`));
+    assert.ok(m, `no interface ${name}`);
+    // Top-level fields only: drop nested { ... } bodies first.
+    let body = m[1];
+    while (/\{[^{}]*\}/.test(body)) body = body.replace(/\{[^{}]*\}/g, '');
+    return [...body.matchAll(/(\w+)\s*:/g)].map((f) => f[1]).sort();
+  };
+  const got = await hook(() => window.dcbfDemo.readings());
+  for (const [name, value] of [
+    ['CarReading', got.cars[0]], ['RowsReading', got.rows], ['VehicleReading', got.obstacle],
+    ['Circle', got.disk], ['Bounds', got.bounds], ['QpPanel', got.qp], ['Tally', got.tallies[0]],
+    ['GainsReading', got.gains],
+  ]) {
+    assert.deepEqual(Object.keys(value).sort(), fields(name), name);
   }
 });
 

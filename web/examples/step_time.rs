@@ -59,9 +59,14 @@ fn main() {
         };
         rows.push(format!(
             "  \"round_{barrier}\": {{\"minB\": {}, \"minBItems\": {}, \"contacts\": {}}}",
-            list(sim.min_barriers()),
-            list(sim.min_item_barriers()),
-            list(sim.contacts()),
+            list(sim.read_cars().iter().map(|c| c.min_b).collect()),
+            list(sim.read_cars().iter().map(|c| c.min_b_items).collect()),
+            list(
+                sim.read_cars()
+                    .iter()
+                    .map(|c| c.contacts.samples as f64)
+                    .collect()
+            ),
         ));
     }
     println!("{{\n{}\n}}", rows.join(",\n"));

@@ -6,6 +6,7 @@
 //!   neural ODE and one by the dCBF model (and optionally the NMPC expert as a ghost) — stepped
 //!   by wall-clock time, with the preceding vehicle, the noise and the solver changed live.
 //! - [`SafetyFilter`]: the dCBF filter alone.
+//! - [`readings`]: what the page reads, as named structs (objects in JavaScript).
 //! - [`time_control_periods`] and [`time_control_periods_in`] (one barrier mode): the in-browser
 //!   time of one control period, for the benchmark.
 
@@ -13,6 +14,7 @@ mod args;
 mod clock;
 mod filter;
 mod models;
+pub mod readings;
 mod simulation;
 
 pub use filter::SafetyFilter;

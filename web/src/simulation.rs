@@ -19,6 +19,10 @@
 use crate::args::{count, in_range, index, js, seed};
 use crate::clock::now_ms;
 use crate::models::Models;
+use crate::readings::{
+    to_js, ActiveRows, Bounds, CarReading, Circle, ContactReading, Controls, FeasibilityReading,
+    GainsReading, ItemReading, Pose, QpPanel, QpStatusReading, RowsReading, Tally, VehicleReading,
+};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::filter::QpView;
 use dcbf_core::geometry::{rects_overlap, Rect};
@@ -32,7 +36,6 @@ use dcbf_core::safety::Safety;
 use dcbf_core::sampler::StartSampler;
 use dcbf_core::scenario::{parse_scenarios_with, Scenario};
 use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation as CoreSim};
-use serde::Serialize;
 use std::collections::VecDeque;
 use wasm_bindgen::prelude::*;
 
@@ -128,12 +131,32 @@ struct Car {
     error: Option<String>,
 }
 
+/// `tally` with `car`'s round added.
+fn tally_plus(tally: Tally, car: &Car) -> Tally {
+    let ran = car.sim.period() > 0;
+    Tally {
+        rounds: tally.rounds + usize::from(ran),
+        samples: tally.samples + if ran { car.sim.samples().len() } else { 0 },
+        unsafe_samples: tally.unsafe_samples + car.unsafe_samples,
+        contacts: tally.contacts + car.contacts,
+    }
+}
+
+/// The names of the barrier mode's items, in the order of their rows.
+fn item_names(mode: BarrierMode) -> &'static [&'static str] {
+    match mode {
+        BarrierMode::Footprint => &["front-left", "front-right", "rear-left", "rear-right"],
+        BarrierMode::Disk => &["centre"],
+    }
+}
+
 impl Car {
     fn new(
         controller: Controller,
         reference: ReferenceSpec,
         scene: &Scene,
     ) -> Result<Self, JsError> {
+        let filtered = controller == Controller::Dcbf;
         let cfg = SimConfig {
             case: scene.case.clone(),
             lidar: LidarConfig {
@@ -146,6 +169,11 @@ impl Car {
         };
         let mut sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
         sim.keep_qp_views(QP_VIEWS_KEPT);
+        // The start's QP too (its sample was recorded before the views were kept); the audit
+        // changes nothing the round depends on.
+        if filtered {
+            sim.audit_now().map_err(js)?;
+        }
         let mut car = Self {
             held: sim.scan().to_vec(),
             sim,
@@ -268,62 +296,6 @@ impl Car {
         };
         self.sim.qp_view_at(t)
     }
-}
-
-/// The dCBF car's QP as the page's panel reads it ([`Simulation::qp_view`]).
-#[derive(Serialize)]
-#[serde(rename_all = "camelCase")]
-struct QpPanel<'a> {
-    /// The sample's time, s.
-    t: f64,
-    /// Whether this is the answer to a live change (not a recorded sample).
-    live: bool,
-    /// The backup law in force (empty without the feasibility layer).
-    law: String,
-    /// `y`, `ŷ`, the rows and the slack.
-    #[serde(flatten)]
-    qp: &'a QpView,
-}
-
-/// One car's counts over the rounds since the page's mode last changed
-/// ([`Simulation::tallies`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-#[serde(rename_all = "camelCase")]
-struct Tally {
-    /// Rounds that ran at least one period (the current one included).
-    rounds: usize,
-    /// Recorded 0.01 s samples.
-    samples: usize,
-    /// Samples with `b < 0`.
-    unsafe_samples: usize,
-    /// Samples at which the car's rectangle touched the vehicle's.
-    contacts: usize,
-}
-
-impl Tally {
-    fn plus(self, car: &Car) -> Self {
-        let ran = car.sim.period() > 0;
-        Self {
-            rounds: self.rounds + usize::from(ran),
-            samples: self.samples + if ran { car.sim.samples().len() } else { 0 },
-            unsafe_samples: self.unsafe_samples + car.unsafe_samples,
-            contacts: self.contacts + car.contacts,
-        }
-    }
-}
-
-/// The dCBF filter's gains as the page shows them ([`Simulation::gains`]).
-#[derive(Serialize)]
-#[serde(rename_all = "camelCase")]
-struct GainsView {
-    /// The class-K gains in use.
-    p: [f64; 2],
-    /// The shipped dCBF model's (what it was trained with).
-    model_p: [f64; 2],
-    /// `ϑp` at the shown sample.
-    theta_p: f64,
-    /// The fixed `ϑp`, or `null` when the model's head gives it.
-    theta_p_fixed: Option<f64>,
 }
 
 /// What every car shares.
@@ -465,7 +437,7 @@ impl Simulation {
             if self.tally.len() <= i {
                 self.tally.resize(i + 1, Tally::default());
             }
-            self.tally[i] = self.tally[i].plus(car);
+            self.tally[i] = tally_plus(self.tally[i], car);
         }
     }
 
@@ -515,8 +487,186 @@ impl Simulation {
         Ok(())
     }
 
-    fn per_car(&self, f: impl Fn(&Car) -> Vec<f64>) -> Vec<f64> {
-        self.cars.iter().flat_map(f).collect()
+    /// A round from the first entry of the scenario file `bytes` (what [`Self::from_scenario`]
+    /// reads, from Rust).
+    pub fn from_scenario_bytes(
+        models: &Models,
+        bytes: &[u8],
+        barrier: Option<&str>,
+    ) -> Result<Simulation, JsError> {
+        let mode = match barrier {
+            Some(name) => barrier_mode(name)?,
+            None => DEFAULT_BARRIER,
+        };
+        let scenario = parse_scenarios_with(bytes, &CaseStudy::default(), &safety(mode))
+            .map_err(js)?
+            .remove(0);
+        Self::build(models, scenario, false, mode)
+    }
+
+    /// Every car at the display time (what [`Self::cars`] hands to JavaScript).
+    pub fn read_cars(&self) -> Vec<CarReading> {
+        let t = self.display;
+        self.cars
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let s = c.sample_at(t);
+                let q = c.qp_at(t);
+                CarReading {
+                    controller: match i {
+                        CAR_NODE => "node",
+                        CAR_DCBF => "dcbf",
+                        _ => "nmpc",
+                    },
+                    pose: Pose {
+                        px: s.x[0],
+                        py: s.x[1],
+                        theta: s.x[2],
+                        v: s.x[3],
+                    },
+                    controls: Controls {
+                        delta: s.u[0],
+                        a: s.u[1],
+                    },
+                    b: c.sim.barrier_at(&s.x, s.t),
+                    min_b: c.min_b,
+                    min_b_items: c.min_b_items,
+                    qp: QpStatusReading {
+                        relaxed: q.relaxed,
+                        slack: q.slack,
+                        relaxed_samples: c.relaxed,
+                        max_slack: c.max_slack,
+                    },
+                    contacts: ContactReading {
+                        samples: c.contacts,
+                        touching: c.contact_at(t),
+                    },
+                    error: c.error.clone(),
+                }
+            })
+            .collect()
+    }
+
+    /// The dCBF car's rows at the display time (what [`Self::rows`] hands to JavaScript).
+    pub fn read_rows(&self) -> RowsReading {
+        let (car, t) = (self.dcbf(), self.display);
+        let s = car.sample_at(t);
+        let mask = car.qp_at(t).active;
+        let filter = car.sim.filter();
+        let items = &filter.rows.items;
+        let mode = self.scene.safety.barrier;
+        // For drawing only: the rows themselves are core's.
+        let (sn, c) = s.x[2].sin_cos();
+        let names = item_names(mode);
+        let n = items.len().min(28) as u32;
+        let first = items[0];
+        let (cx, cy) = first.obstacle.centre_at(t);
+        let layer = filter.feasibility.as_ref();
+        RowsReading {
+            mode: mode.name(),
+            items: items
+                .iter()
+                .enumerate()
+                .map(|(k, it)| {
+                    let [lx, ly] = it.offset;
+                    ItemReading {
+                        name: names.get(k).copied().unwrap_or("item"),
+                        x: s.x[0] + lx * c - ly * sn,
+                        y: s.x[1] + lx * sn + ly * c,
+                        b: it.b(&s.x, s.t),
+                        active: k < 32 && mask & (1 << k) != 0,
+                    }
+                })
+                .collect(),
+            item_disk: Circle {
+                cx,
+                cy: cy - first.y_offset,
+                radius: first.radius,
+            },
+            active: ActiveRows {
+                barrier: (mask & ((1 << n) - 1)).count_ones() as usize,
+                bound: ((mask >> n) & 0xf).count_ones() as usize,
+                feasibility: (mask >> (n + 4)).count_ones() as usize,
+            },
+            feasibility: FeasibilityReading {
+                law_index: layer.and_then(|l| l.law().map(|(i, _)| i)),
+                law: layer
+                    .and_then(|l| l.law().map(|(i, _)| l.config.library[i].name.to_string()))
+                    .unwrap_or_default(),
+                score: layer.and_then(|l| l.score()),
+                uncertified_periods: layer.map_or(0, |l| l.uncertified_periods),
+                rows: filter.feasibility_rows,
+            },
+        }
+    }
+
+    /// The preceding vehicle at the display time.
+    pub fn read_obstacle(&self) -> VehicleReading {
+        let o = self.cars[0].sim.obstacles()[0];
+        let (cx, cy) = o.centre_at(self.display);
+        VehicleReading {
+            cx,
+            cy,
+            length: o.length,
+            width: o.width,
+            speed: o.vx,
+        }
+    }
+
+    /// The paper's safety disk at the display time.
+    pub fn read_disk(&self) -> Circle {
+        let o = self.cars[0].sim.obstacles()[0];
+        let d = self.scene.case.disk(o);
+        let (cx, cy) = d.centre_at(self.display);
+        Circle {
+            cx,
+            cy,
+            radius: d.radius,
+        }
+    }
+
+    /// The control bounds.
+    pub fn read_bounds(&self) -> Bounds {
+        Bounds {
+            delta_max: self.scene.case.delta_max,
+            accel_max: self.scene.case.accel_max,
+        }
+    }
+
+    /// The dCBF car's QP at the display time, whole (`None` before the first sample).
+    pub fn read_qp(&self) -> Option<QpPanel> {
+        let car = self.dcbf();
+        let (t, qp) = car.qp_view_at(self.display)?;
+        Some(QpPanel {
+            t,
+            live: car.live.is_some(),
+            law: self.read_rows().feasibility.law,
+            qp: qp.clone(),
+        })
+    }
+
+    /// Each ego car's counts across the rounds since the driver was toggled.
+    pub fn read_tallies(&self) -> Vec<Tally> {
+        (0..self.cars.len())
+            .map(|i| {
+                tally_plus(
+                    self.tally.get(i).copied().unwrap_or_default(),
+                    &self.cars[i],
+                )
+            })
+            .collect()
+    }
+
+    /// The dCBF filter's gains.
+    pub fn read_gains(&self) -> GainsReading {
+        let (p, theta_p) = self.dcbf().sim.gains();
+        GainsReading {
+            p,
+            model_p: self.models.dcbf.config().gains.p,
+            theta_p,
+            theta_p_fixed: self.theta_p,
+        }
     }
 }
 
@@ -535,21 +685,30 @@ impl Simulation {
 
     /// A round from the first entry of a scenario file (format in the README), in barrier mode
     /// `barrier` (`"footprint"` when omitted); its start is checked by core against that
-    /// mode's start set (an error says which condition fails).
+    /// mode's start set (an error says which condition fails). `scenario` is the file as bytes
+    /// (a `Uint8Array`), as text, or as an object of the file's JSON shape
+    /// (`{scenarios: [...]}`).
     #[wasm_bindgen(js_name = fromScenario)]
     pub fn from_scenario(
         models: &Models,
-        scenario_json: &[u8],
+        #[wasm_bindgen(unchecked_param_type = "Uint8Array | string | ScenarioFile")]
+        scenario: JsValue,
         barrier: Option<String>,
     ) -> Result<Simulation, JsError> {
-        let mode = match barrier.as_deref() {
-            Some(name) => barrier_mode(name)?,
-            None => DEFAULT_BARRIER,
+        let bytes = if let Some(text) = scenario.as_string() {
+            text.into_bytes()
+        } else if scenario.is_instance_of::<js_sys::Uint8Array>() {
+            js_sys::Uint8Array::from(scenario).to_vec()
+        } else if scenario.is_object() {
+            let value: serde_json::Value = serde_wasm_bindgen::from_value(scenario)
+                .map_err(|e| js(format!("scenario object: {e}")))?;
+            serde_json::to_vec(&value).map_err(js)?
+        } else {
+            return Err(js(
+                "scenario: expected the file's bytes (Uint8Array), its text or an object of its shape",
+            ));
         };
-        let scenario = parse_scenarios_with(scenario_json, &CaseStudy::default(), &safety(mode))
-            .map_err(js)?
-            .remove(0);
-        Self::build(models, scenario, false, mode)
+        Self::from_scenario_bytes(models, &bytes, barrier.as_deref())
     }
 
     /// A new round from a start drawn with `seed`; noise, solver, speed and ghost are kept.
@@ -734,137 +893,6 @@ impl Simulation {
         self.cars[0].held.len()
     }
 
-    /// `[δ_max, a_max]`: the control bounds `|δ| ≤ δ_max` (rad), `|a| ≤ a_max` (m/s²).
-    pub fn bounds(&self) -> Vec<f64> {
-        vec![self.scene.case.delta_max, self.scene.case.accel_max]
-    }
-
-    /// Each car's `[px, py, θ, v]` at the display time.
-    pub fn poses(&self) -> Vec<f64> {
-        let t = self.display;
-        self.per_car(|c| c.sample_at(t).x.to_vec())
-    }
-
-    /// Each car's controls `[δ, a]` at the display time.
-    pub fn controls(&self) -> Vec<f64> {
-        let t = self.display;
-        self.per_car(|c| c.sample_at(t).u.to_vec())
-    }
-
-    /// Each car's `b` at the display time against the preceding vehicle as it is now (after a
-    /// drop this shows at once whether a car is inside the unsafe set), m².
-    pub fn barriers(&self) -> Vec<f64> {
-        let t = self.display;
-        self.per_car(|c| {
-            let s = c.sample_at(t);
-            vec![c.sim.barrier_at(&s.x, s.t)]
-        })
-    }
-
-    /// Each car's smallest recorded `b` since the round started, m².
-    #[wasm_bindgen(js_name = minBarriers)]
-    pub fn min_barriers(&self) -> Vec<f64> {
-        self.per_car(|c| vec![c.min_b])
-    }
-
-    /// Each car's QP at the display time (or, right after a live change, its answer to the new
-    /// scene) and over the round: `[relaxed now (0/1), slack now, relaxed samples, largest
-    /// slack]` (all 0 without a filter).
-    pub fn qp(&self) -> Vec<f64> {
-        let t = self.display;
-        self.per_car(|c| {
-            let s = c.qp_at(t);
-            vec![
-                f64::from(u8::from(s.relaxed)),
-                s.slack,
-                c.relaxed as f64,
-                c.max_slack,
-            ]
-        })
-    }
-
-    /// Each car's smallest recorded `b_q` over the barrier mode's items since the round started
-    /// (the corners' disk in footprint mode; `b` in disk mode), m².
-    #[wasm_bindgen(js_name = minItemBarriers)]
-    pub fn min_item_barriers(&self) -> Vec<f64> {
-        self.per_car(|c| vec![c.min_b_items])
-    }
-
-    /// Each car's contact with the preceding vehicle: `[recorded samples since the round started
-    /// at which its rectangle touched the vehicle's, touching now (0/1)]`.
-    pub fn contacts(&self) -> Vec<f64> {
-        let t = self.display;
-        self.per_car(|c| vec![c.contacts as f64, f64::from(u8::from(c.contact_at(t)))])
-    }
-
-    /// The dCBF car's safety items at the display time, one dCBF row each (the centre in disk
-    /// mode; the front-left, front-right, rear-left and rear-right corners in footprint mode):
-    /// `[x, y, b_q, active]` per item — the point (m), its barrier against the vehicle as it is
-    /// now (m²), and 1 when its row was active in the QP at that sample (or in the answer to a
-    /// live change), else 0.
-    pub fn items(&self) -> Vec<f64> {
-        let (car, t) = (self.dcbf(), self.display);
-        let s = car.sample_at(t);
-        let active = car.qp_at(t).active;
-        // For drawing only: the rows themselves are core's.
-        let (sn, c) = s.x[2].sin_cos();
-        car.sim
-            .filter()
-            .rows
-            .items
-            .iter()
-            .enumerate()
-            .flat_map(|(k, it)| {
-                let [lx, ly] = it.offset;
-                let on = k < 32 && active & (1 << k) != 0;
-                [
-                    s.x[0] + lx * c - ly * sn,
-                    s.x[1] + lx * sn + ly * c,
-                    it.b(&s.x, s.t),
-                    f64::from(u8::from(on)),
-                ]
-            })
-            .collect()
-    }
-
-    /// The disk the dCBF car's items are kept outside at the display time: `[cx, cy, radius]`
-    /// (m); radius 15.5 in disk mode (the paper's, as [`Self::disk`]), 15.70 in footprint mode.
-    #[wasm_bindgen(js_name = itemDisk)]
-    pub fn item_disk(&self) -> Vec<f64> {
-        let it = self.dcbf().sim.filter().rows.items[0];
-        let (cx, cy) = it.obstacle.centre_at(self.display);
-        vec![cx, cy - it.y_offset, it.radius]
-    }
-
-    /// The dCBF car's active QP rows at the display time (or in the answer to a live change):
-    /// `[dCBF rows, bound rows, feasibility rows]` that were active.
-    #[wasm_bindgen(js_name = activeRows)]
-    pub fn active_rows(&self) -> Vec<f64> {
-        let car = self.dcbf();
-        let mask = car.qp_at(self.display).active;
-        let n = car.sim.filter().rows.items.len().min(28) as u32;
-        let items = (mask & ((1 << n) - 1)).count_ones();
-        let bounds = ((mask >> n) & 0xf).count_ones();
-        let feasibility = (mask >> (n + 4)).count_ones();
-        vec![f64::from(items), f64::from(bounds), f64::from(feasibility)]
-    }
-
-    /// The dCBF car's feasibility layer: `[backup law (index into the library, −1 before the
-    /// first period), its score at the last period's start (≥ 0: certified; NaN before), control
-    /// periods that started uncertified this round, feasibility rows in the last QP solved]`.
-    pub fn feasibility(&self) -> Vec<f64> {
-        let f = self.dcbf().sim.filter();
-        match &f.feasibility {
-            Some(layer) => vec![
-                layer.law().map_or(-1.0, |(i, _)| i as f64),
-                layer.score().unwrap_or(f64::NAN),
-                layer.uncertified_periods as f64,
-                f.feasibility_rows as f64,
-            ],
-            None => vec![-1.0, f64::NAN, 0.0, 0.0],
-        }
-    }
-
     /// Turns the driver on or off: with it on, the visitor is the network: both ego cars take
     /// the commands of [`Self::drive`], the neural-ODE car as they are (`u̇ = y`, no filter) and
     /// the dCBF car through its filter; off, the two models drive again. The round restarts from
@@ -940,70 +968,72 @@ impl Simulation {
         Ok(())
     }
 
-    /// The dCBF filter's gains: `{p: [p1, p2], modelP, thetaP (at the shown sample),
-    /// thetaPFixed (null: the model's head)}`.
-    pub fn gains(&self) -> Result<JsValue, JsError> {
-        let (p, theta_p) = self.dcbf().sim.gains();
-        let view = GainsView {
-            p,
-            model_p: self.models.dcbf.config().gains.p,
-            theta_p,
-            theta_p_fixed: self.theta_p,
-        };
-        view.serialize(&serde_wasm_bindgen::Serializer::json_compatible())
-            .map_err(|e| js(format!("the gains: {e}")))
+    /// Every car at the display time, as objects (`CarReading[]`): `controller` (`"node"`,
+    /// `"dcbf"`, `"nmpc"`), `pose {px, py, theta, v}`, `controls {delta, a}`, `b` against the
+    /// vehicle as it is now (m²), the round's `minB` and `minBItems`, `qp {relaxed, slack,
+    /// relaxedSamples, maxSlack}` (at the shown sample or the answer to a live change),
+    /// `contacts {samples, touching}` and `error` (why it stopped, or `null`).
+    #[wasm_bindgen(unchecked_return_type = "CarReading[]")]
+    pub fn cars(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_cars(), "the cars")
     }
 
-    /// Each ego car's counts over the rounds since the driver was last turned on or off, the
-    /// current round included: `[{rounds, samples, unsafeSamples, contacts}]` (recorded 0.01 s
-    /// samples; `unsafeSamples` those with `b < 0`, `contacts` those at which its rectangle
-    /// touched the vehicle's).
-    pub fn tallies(&self) -> Result<JsValue, JsError> {
-        let all: Vec<Tally> = (0..self.cars.len())
-            .map(|i| {
-                self.tally
-                    .get(i)
-                    .copied()
-                    .unwrap_or_default()
-                    .plus(&self.cars[i])
-            })
-            .collect();
-        all.serialize(&serde_wasm_bindgen::Serializer::json_compatible())
-            .map_err(|e| js(format!("the tallies: {e}")))
+    /// The dCBF car's rows at the display time (`RowsReading`): `mode`, `items` (`{name, x, y,
+    /// b, active}` in the order of their dCBF rows: the four corners or the centre), `itemDisk
+    /// {cx, cy, radius}` (15.70 m or 15.5 m), `active {barrier, bound, feasibility}` (active
+    /// rows of each kind) and `feasibility {lawIndex, law, score, uncertifiedPeriods, rows}`.
+    #[wasm_bindgen(unchecked_return_type = "RowsReading")]
+    pub fn rows(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_rows(), "the rows")
+    }
+
+    /// The preceding vehicle at the display time (`VehicleReading`: `{cx, cy, length, width,
+    /// speed}`, m and m/s).
+    #[wasm_bindgen(unchecked_return_type = "VehicleReading")]
+    pub fn obstacle(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_obstacle(), "the vehicle")
+    }
+
+    /// The paper's safety disk at the display time (`Circle`: `{cx, cy, radius}`, m): `b < 0`
+    /// inside it.
+    #[wasm_bindgen(unchecked_return_type = "Circle")]
+    pub fn disk(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_disk(), "the disk")
+    }
+
+    /// The control bounds (`Bounds`: `{deltaMax, accelMax}`, rad and m/s²).
+    #[wasm_bindgen(unchecked_return_type = "Bounds")]
+    pub fn bounds(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_bounds(), "the bounds")
     }
 
     /// The dCBF car's QP at the display time (or its answer to a live change), whole, in the
-    /// (δ̇, ȧ) plane: `{t, live, law, y: [δ̇, ȧ], yhat: [δ̇, ȧ], rows: [{g: [g_δ̇, g_ȧ], h, role,
-    /// active, loosened}], slack}`. Each row reads `g · ŷ ≤ h`; `role` is `{kind: "barrier",
-    /// item}` (a dCBF row: the centre, or a corner in the order of [`Self::items`]), `{kind:
-    /// "bound", control, upper}` (`control` 0: δ, 1: a) or `{kind: "feasibility", index}` (a
-    /// backup law's certificate row); `loosened` is the bound a row was held to after a
-    /// relaxation (`null`: kept as posed); `slack` is the relaxation's (`null`: solved as
-    /// posed). `null` before the first sample.
-    #[wasm_bindgen(js_name = qpView)]
+    /// (δ̇, ȧ) plane (`QpPanel`): `{t, live, law, y: [δ̇, ȧ], yhat: [δ̇, ȧ], rows: [{g: [g_δ̇,
+    /// g_ȧ], h, role, active, loosened}], slack}`. Each row reads `g · ŷ ≤ h`; `role` is
+    /// `{kind: "barrier", item}` (a dCBF row, an item of [`Self::rows`]), `{kind: "bound",
+    /// control, upper}` (`control` 0: δ, 1: a) or `{kind: "feasibility", index}` (a backup
+    /// law's certificate row); `loosened` is the bound a row was held to after a relaxation
+    /// (`null`: kept as posed); `slack` is the relaxation's (`null`: solved as posed). `null`
+    /// before the first sample.
+    #[wasm_bindgen(js_name = qpView, unchecked_return_type = "QpPanel | null")]
     pub fn qp_view(&self) -> Result<JsValue, JsError> {
-        let car = self.dcbf();
-        let Some((t, qp)) = car.qp_view_at(self.display) else {
-            return Ok(JsValue::NULL);
-        };
-        let panel = QpPanel {
-            t,
-            live: car.live.is_some(),
-            law: self.backup_law(),
-            qp,
-        };
-        panel
-            .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
-            .map_err(|e| js(format!("the QP view: {e}")))
+        to_js(&self.read_qp(), "the QP view")
     }
 
-    /// The name of the dCBF car's backup law in force (empty before the first period).
-    #[wasm_bindgen(getter, js_name = backupLaw)]
-    pub fn backup_law(&self) -> String {
-        let layer = self.dcbf().sim.filter().feasibility.as_ref();
-        layer
-            .and_then(|l| l.law().map(|(i, _)| l.config.library[i].name.to_string()))
-            .unwrap_or_default()
+    /// Each ego car's counts over the rounds since the driver was last turned on or off, the
+    /// current round included (`Tally[]`: `{rounds, samples, unsafeSamples, contacts}`, recorded
+    /// 0.01 s samples; `unsafeSamples` those with `b < 0`, `contacts` those at which its
+    /// rectangle touched the vehicle's).
+    #[wasm_bindgen(unchecked_return_type = "Tally[]")]
+    pub fn tallies(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_tallies(), "the tallies")
+    }
+
+    /// The dCBF filter's gains (`GainsReading`: `{p: [p1, p2], modelP, thetaP (at the shown
+    /// sample), thetaPFixed (null: the model's head)}`).
+    #[wasm_bindgen(unchecked_return_type = "GainsReading")]
+    pub fn gains(&self) -> Result<JsValue, JsError> {
+        to_js(&self.read_gains(), "the gains")
     }
 
     /// Car `car`'s LiDAR distances held over the current period, m.
@@ -1027,21 +1057,6 @@ impl Simulation {
             .collect())
     }
 
-    /// The preceding vehicle at the display time: `[cx, cy, length, width, speed]` (m, m/s).
-    pub fn obstacle(&self) -> Vec<f64> {
-        let o = self.cars[0].sim.obstacles()[0];
-        let (cx, cy) = o.centre_at(self.display);
-        vec![cx, cy, o.length, o.width, o.vx]
-    }
-
-    /// The dCBF's safety disk at the display time: `[cx, cy, r]` (m); `b < 0` inside it.
-    pub fn disk(&self) -> Vec<f64> {
-        let o = self.cars[0].sim.obstacles()[0];
-        let d = self.scene.case.disk(o);
-        let (cx, cy) = d.centre_at(self.display);
-        vec![cx, cy, d.radius]
-    }
-
     /// Car `car`'s recorded samples of the last `window` seconds up to the display time, packed
     /// as `[t, b, δ, a, slack]` per sample (b as recorded, against the scene of that time).
     pub fn history(&self, car: f64, window: f64) -> Result<Vec<f64>, JsError> {
@@ -1062,12 +1077,6 @@ impl Simulation {
     #[wasm_bindgen(js_name = stepTimes)]
     pub fn step_times(&self, car: f64) -> Result<Vec<f64>, JsError> {
         Ok(self.car(car)?.step_ms.iter().copied().collect())
-    }
-
-    /// Why car `car` stopped, if it did.
-    #[wasm_bindgen(js_name = carError)]
-    pub fn car_error(&self, car: f64) -> Result<Option<String>, JsError> {
-        Ok(self.car(car)?.error.clone())
     }
 }
 

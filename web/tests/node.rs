@@ -21,6 +21,11 @@ fn models() -> Models {
         .unwrap_or_else(|_| panic!("the shipped models load"))
 }
 
+/// Each car's smallest recorded `b` of the round.
+fn min_b(sim: &Simulation) -> Vec<f64> {
+    sim.read_cars().iter().map(|c| c.min_b).collect()
+}
+
 fn run_for(sim: &mut Simulation, seconds: f64) {
     let end = sim.time() + seconds;
     while sim.time() < end - 1e-9 {
@@ -32,13 +37,13 @@ fn run_for(sim: &mut Simulation, seconds: f64) {
 fn filters_and_reports_the_chain() {
     let mut f = SafetyFilter::new(0.0, 0.0, 10.0, 2.0).ok().unwrap();
     let out = f
-        .filter(&[-30.0, 0.0, 0.0, 20.0], &[0.0, 0.0], 0.0, &[0.0, 4.0])
+        .filter_rates(&[-30.0, 0.0, 0.0, 20.0], &[0.0, 0.0], 0.0, &[0.0, 4.0])
         .ok()
         .unwrap();
-    assert_eq!(out.len(), 3);
-    assert!(out.iter().all(|v| v.is_finite()));
+    assert!(out.yhat.iter().all(|v| v.is_finite()));
+    assert!(!out.relaxed && out.slack == 0.0);
     // The bound row ȧ ≤ k (a_max − a) = 4 holds.
-    assert!(out[1] <= 4.0 + 1e-9);
+    assert!(out.yhat[1] <= 4.0 + 1e-9);
     let psi = f.psi();
     assert_eq!(psi.len(), 3);
     assert!(psi[0] > 0.0);
@@ -58,32 +63,46 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
         run_for(&mut sim, 10.0);
         assert!((sim.time() - 10.0).abs() < 1e-9);
         assert!(sim.sim_time() - sim.time() < 0.1 + 1e-9);
-        let min_b = sim.min_barriers();
+        let cars = sim.read_cars();
+        let min_b = min_b(&sim);
         assert!(min_b[CAR_DCBF] >= SAFE, "{solver}: dCBF min b {}", min_b[1]);
         assert!(min_b[CAR_NODE] < min_b[CAR_DCBF], "{solver}: {min_b:?}");
         assert!(min_b[CAR_NODE] < 0.0, "{solver}: {min_b:?}");
-        // Every reading has its documented shape and finite values.
+        // Every reading names what it is and holds finite values.
+        assert_eq!(cars.len(), 2);
+        assert_eq!((cars[0].controller, cars[1].controller), ("node", "dcbf"));
+        for c in &cars {
+            let p = c.pose;
+            let numbers = [
+                p.px,
+                p.py,
+                p.theta,
+                p.v,
+                c.controls.delta,
+                c.controls.a,
+                c.b,
+                c.min_b_items,
+            ];
+            assert!(numbers.iter().all(|x| x.is_finite()), "{c:?}");
+            assert!(c.qp.slack.is_finite() && c.qp.max_slack.is_finite() && c.error.is_none());
+        }
         for (v, len) in [
-            (sim.poses(), 8),
-            (sim.controls(), 4),
-            (sim.barriers(), 2),
-            (sim.qp(), 8),
-            (sim.obstacle(), 5),
-            (sim.disk(), 3),
             (sim.scan(1.0).ok().unwrap(), 100),
             (sim.ray_ends(0.0).ok().unwrap(), 200),
-            (sim.min_item_barriers(), 2),
-            (sim.contacts(), 4),
-            (sim.items(), 16),
-            (sim.item_disk(), 3),
-            (sim.active_rows(), 3),
         ] {
             assert_eq!(v.len(), len);
             assert!(v.iter().all(|x| x.is_finite()), "{v:?}");
         }
-        let u = sim.controls();
-        let bounds = sim.bounds();
-        assert!(u[2].abs() <= bounds[0] + 1e-9 && u[3].abs() <= bounds[1] + 1e-9);
+        let (o, d, rows) = (sim.read_obstacle(), sim.read_disk(), sim.read_rows());
+        assert!(
+            [o.cx, o.cy, o.length, o.width, o.speed, d.cx, d.cy, d.radius]
+                .iter()
+                .all(|x| x.is_finite())
+        );
+        assert_eq!((rows.mode, rows.items.len()), ("footprint", 4));
+        let u = cars[CAR_DCBF].controls;
+        let bounds = sim.read_bounds();
+        assert!(u.delta.abs() <= bounds.delta_max + 1e-9 && u.a.abs() <= bounds.accel_max + 1e-9);
         let history = sim.history(1.0, 2.0).ok().unwrap();
         assert_eq!(
             history.len(),
@@ -91,7 +110,6 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
             "2 s of 0.01 s samples, 5 numbers each"
         );
         assert_eq!(sim.step_times(1.0).ok().unwrap().len(), 100);
-        assert!(sim.car_error(0.0).ok().unwrap().is_none());
     }
 }
 
@@ -105,14 +123,24 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
     assert_eq!(sim.barrier(), "footprint");
     sim.set_speed(5.0).ok().unwrap();
     run_for(&mut sim, 1.0);
-    let disk = sim.disk();
-    let item_disk = sim.item_disk();
-    assert_eq!(&item_disk[..2], &disk[..2], "the same centre");
-    assert!((item_disk[2] - (15.5f64 * 15.5 + 2.5 * 2.5).sqrt()).abs() < 1e-12);
-    assert!((disk[2] - 15.5).abs() < 1e-12);
+    let disk = sim.read_disk();
+    let rows = sim.read_rows();
+    let item_disk = rows.item_disk;
+    assert_eq!(
+        (item_disk.cx, item_disk.cy),
+        (disk.cx, disk.cy),
+        "the same centre"
+    );
+    assert!((item_disk.radius - (15.5f64 * 15.5 + 2.5 * 2.5).sqrt()).abs() < 1e-12);
+    assert!((disk.radius - 15.5).abs() < 1e-12);
     // The four items are the rectangle's corners: front-left, front-right, rear-left, rear-right.
-    let (items, pose) = (sim.items(), sim.poses());
-    let corner = |k: usize| [items[4 * k], items[4 * k + 1]];
+    let (items, pose) = (&rows.items, sim.read_cars()[CAR_DCBF].pose);
+    let names: Vec<&str> = items.iter().map(|i| i.name).collect();
+    assert_eq!(
+        names,
+        ["front-left", "front-right", "rear-left", "rear-right"]
+    );
+    let corner = |k: usize| [items[k].x, items[k].y];
     let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
     assert!((dist(corner(0), corner(1)) - 2.0).abs() < 1e-9, "width");
     assert!((dist(corner(0), corner(2)) - 5.0).abs() < 1e-9, "length");
@@ -120,35 +148,48 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
         (corner(0)[0] + corner(3)[0]) / 2.0,
         (corner(0)[1] + corner(3)[1]) / 2.0,
     ];
-    assert!(dist(centre, [pose[4], pose[5]]) < 1e-9);
-    let ahead = pose[6].cos() * (corner(0)[0] - pose[4]) + pose[6].sin() * (corner(0)[1] - pose[5]);
+    assert!(dist(centre, [pose.px, pose.py]) < 1e-9);
+    let ahead =
+        pose.theta.cos() * (corner(0)[0] - pose.px) + pose.theta.sin() * (corner(0)[1] - pose.py);
     assert!((ahead - 2.5).abs() < 1e-9, "front-left first: {ahead}");
-    for k in 0..4 {
+    for (k, item) in items.iter().enumerate() {
         // b_q = |corner − centre|² − R'².
-        let d = dist(corner(k), [item_disk[0], item_disk[1]]);
-        assert!((items[4 * k + 2] - (d * d - item_disk[2] * item_disk[2])).abs() < 1e-6);
-        assert!(items[4 * k + 3] == 0.0 || items[4 * k + 3] == 1.0);
+        let d = dist(corner(k), [item_disk.cx, item_disk.cy]);
+        assert!((item.b - (d * d - item_disk.radius * item_disk.radius)).abs() < 1e-6);
     }
-    let active = sim.active_rows();
-    let active_items = (0..4).filter(|k| items[4 * k + 3] == 1.0).count();
-    assert_eq!(active[0], active_items as f64);
-    let f = sim.feasibility();
-    assert_eq!(f.len(), 4);
+    let active_items = items.iter().filter(|i| i.active).count();
+    assert_eq!(rows.active.barrier, active_items);
+    let f = &rows.feasibility;
     assert!(
-        f[0] >= 0.0 && f[1] >= 0.0 && f[2] == 0.0,
+        f.law_index.is_some() && f.score.is_some_and(|s| s >= 0.0) && f.uncertified_periods == 0,
         "certified: {f:?}"
     );
-    assert!(!sim.backup_law().is_empty());
+    assert!(!f.law.is_empty());
 
-    let start = |sim: &Simulation| (sim.poses(), sim.obstacle());
+    let start = |sim: &Simulation| {
+        let poses: Vec<_> = sim.read_cars().iter().map(|c| c.pose).collect();
+        (poses, sim.read_obstacle())
+    };
     sim.set_barrier("disk").ok().unwrap();
     assert_eq!((sim.barrier(), sim.time()), ("disk".to_string(), 0.0));
     let disk_start = start(&sim);
-    let items = sim.items();
-    assert_eq!(items.len(), 4, "one item: the centre");
-    assert_eq!(&items[..2], &sim.poses()[4..6]);
-    assert_eq!(sim.item_disk(), sim.disk());
-    assert_eq!(sim.items()[2], sim.barriers()[1]);
+    let rows = sim.read_rows();
+    assert_eq!(
+        (rows.mode, rows.items.len()),
+        ("disk", 1),
+        "one item: the centre"
+    );
+    let (item, car) = (rows.items[0], sim.read_cars()[CAR_DCBF].clone());
+    assert_eq!(
+        (item.name, item.x, item.y),
+        ("centre", car.pose.px, car.pose.py)
+    );
+    let d = sim.read_disk();
+    assert_eq!(
+        (rows.item_disk.cx, rows.item_disk.cy, rows.item_disk.radius),
+        (d.cx, d.cy, d.radius)
+    );
+    assert_eq!(item.b, car.b);
     // Choosing the current mode changes nothing; the other one restarts the same start.
     run_for(&mut sim, 0.5);
     let t = sim.time();
@@ -173,7 +214,7 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
 #[wasm_bindgen_test(unsupported = test)]
 fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
     let models = models();
-    let mut node_contacts = 0.0;
+    let mut node_contacts = 0;
     for seed in [1.0, 2.0, 5.0] {
         let mut sim = Simulation::new(&models, seed).ok().unwrap();
         sim.set_noise(0.4).ok().unwrap();
@@ -181,26 +222,25 @@ fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
         let mut corner_active = 0;
         while sim.time() < 10.0 - 1e-9 {
             sim.step(0.05).ok().unwrap();
-            corner_active += usize::from(sim.active_rows()[0] > 0.0);
+            corner_active += usize::from(sim.read_rows().active.barrier > 0);
         }
-        let (contacts, min_items, qp) = (sim.contacts(), sim.min_item_barriers(), sim.qp());
+        let (cars, rows) = (sim.read_cars(), sim.read_rows());
+        let (node, dcbf) = (&cars[CAR_NODE], &cars[CAR_DCBF]);
         eprintln!(
-            "seed {seed}, footprint: contacts {contacts:?}, min b_q {min_items:?}, min b {:?},              qp {qp:?}, feasibility {:?}, frames with an active corner row {corner_active}",
-            sim.min_barriers(),
-            sim.feasibility()
+            "seed {seed}, footprint: {cars:?}, feasibility {:?}, frames with an active corner row {corner_active}",
+            rows.feasibility
         );
-        assert_eq!(contacts[2], 0.0, "seed {seed}: dCBF contacts");
-        assert!(min_items[1] >= SAFE, "seed {seed}: {min_items:?}");
-        assert!(sim.min_barriers()[1] >= SAFE);
-        assert_eq!(qp[4 + 2], 0.0, "seed {seed}: relaxed samples");
+        assert_eq!(dcbf.contacts.samples, 0, "seed {seed}: dCBF contacts");
+        assert!(dcbf.min_b_items >= SAFE, "seed {seed}: {dcbf:?}");
+        assert!(dcbf.min_b >= SAFE);
+        assert_eq!(dcbf.qp.relaxed_samples, 0, "seed {seed}: relaxed samples");
         assert_eq!(
-            sim.feasibility()[2],
-            0.0,
+            rows.feasibility.uncertified_periods, 0,
             "seed {seed}: uncertified periods"
         );
-        node_contacts += contacts[0];
+        node_contacts += node.contacts.samples;
     }
-    assert!(node_contacts > 0.0, "the neural ODE touches the vehicle");
+    assert!(node_contacts > 0, "the neural ODE touches the vehicle");
 }
 
 #[wasm_bindgen_test(unsupported = test)]
@@ -211,7 +251,8 @@ fn the_same_seed_gives_the_same_round_and_noise_changes_the_lidar() {
         sim.set_noise(noise).ok().unwrap();
         sim.set_speed(5.0).ok().unwrap();
         run_for(&mut sim, 3.0);
-        (sim.poses(), sim.scan(0.0).ok().unwrap())
+        let poses: Vec<_> = sim.read_cars().iter().map(|c| c.pose).collect();
+        (poses, sim.scan(0.0).ok().unwrap())
     };
     assert_eq!(round(0.4), round(0.4));
     let (clean, noisy) = (round(0.0).1, round(0.4).1);
@@ -234,37 +275,35 @@ fn an_obstacle_dropped_inside_the_unsafe_set_is_handled() {
     let mut sim = Simulation::new(&models, 3.0).ok().unwrap();
     sim.set_speed(5.0).ok().unwrap();
     run_for(&mut sim, 1.0);
-    let p = sim.poses();
-    sim.set_obstacle(p[4] + 8.0, p[5]).ok().unwrap();
-    let o = sim.obstacle();
-    assert!((o[0] - p[4] - 8.0).abs() < 1e-9 && (o[1] - p[5]).abs() < 1e-9);
-    let b = sim.barriers();
-    assert!(b[CAR_DCBF] < 0.0, "the dCBF car is inside the disk: {b:?}");
+    let p = sim.read_cars()[CAR_DCBF].pose;
+    sim.set_obstacle(p.px + 8.0, p.py).ok().unwrap();
+    let o = sim.read_obstacle();
+    assert!((o.cx - p.px - 8.0).abs() < 1e-9 && (o.cy - p.py).abs() < 1e-9);
+    let dcbf = sim.read_cars()[CAR_DCBF].clone();
+    assert!(dcbf.b < 0.0, "the dCBF car is inside the disk: {dcbf:?}");
     let scan = sim.scan(1.0).ok().unwrap();
     assert!(
         scan.iter().any(|&d| d < 8.0),
         "the LiDAR sees the drop at once"
     );
     // The dCBF's answer to the new scene, before the next period: its status is shown at once.
-    let qp = sim.qp();
-    eprintln!("qp after the drop: {qp:?}");
-    assert!(qp[4] == 0.0 || qp[4] == 1.0, "{qp:?}");
+    eprintln!("qp after the drop: {:?}", dcbf.qp);
     // The front corners are inside their disk, and the item readings follow the drop at once.
-    let items = sim.items();
-    assert!(items[2] < 0.0 && items[4 + 2] < 0.0, "{items:?}");
-    assert_eq!(sim.contacts()[3], 0.0, "8 m ahead is not a contact yet");
+    let items = sim.read_rows().items;
+    assert!(items[0].b < 0.0 && items[1].b < 0.0, "{items:?}");
+    assert!(!dcbf.contacts.touching, "8 m ahead is not a contact yet");
     run_for(&mut sim, 2.0);
-    assert!(sim.min_barriers()[CAR_DCBF] < 0.0);
-    assert!(sim.poses().iter().all(|v| v.is_finite()));
-    assert!(sim.car_error(1.0).ok().unwrap().is_none());
-    let qp = sim.qp();
-    eprintln!("qp 2 s after the drop: {qp:?}, b {:?}", sim.barriers());
-    assert!(qp.iter().all(|v| v.is_finite()) && qp[4 + 1] >= 0.0);
+    let dcbf = sim.read_cars()[CAR_DCBF].clone();
+    assert!(dcbf.min_b < 0.0);
+    assert!(dcbf.pose.px.is_finite() && dcbf.pose.py.is_finite());
+    assert!(dcbf.error.is_none());
+    eprintln!("2 s after the drop: {dcbf:?}");
+    assert!(dcbf.qp.slack.is_finite() && dcbf.qp.slack >= 0.0);
     sim.set_obstacle_speed(0.0).ok().unwrap();
     run_for(&mut sim, 1.0);
     sim.reset(4.0).ok().unwrap();
     assert_eq!((sim.time(), sim.seed()), (0.0, 4.0));
-    assert!(sim.min_barriers().iter().all(|&b| b > 0.0));
+    assert!(min_b(&sim).iter().all(|&b| b > 0.0));
 }
 
 #[wasm_bindgen_test(unsupported = test)]
@@ -275,7 +314,8 @@ fn the_ghost_runs_the_nmpc_expert_and_the_benchmark_times_periods() {
     assert_eq!(sim.car_count(), 3);
     sim.set_speed(5.0).ok().unwrap();
     run_for(&mut sim, 1.0);
-    assert!(sim.min_barriers()[2] > 0.0);
+    let ghost = sim.read_cars()[2].clone();
+    assert!(ghost.controller == "nmpc" && ghost.min_b > 0.0, "{ghost:?}");
     sim.set_ghost(false).ok().unwrap();
     assert_eq!((sim.car_count(), sim.time()), (2, 0.0));
     let times = dcbf_web::time_control_periods(&models, "dcbf", "dopri5", 0.4, 1.0, 20.0)
@@ -326,7 +366,7 @@ mod bad_input {
         assert!(m.contains("dCBF model"), "{m}");
         let m = message(Simulation::from_scenario(
             &models(),
-            b"{\"scenarios\": []}",
+            JsValue::from_str("{\"scenarios\": []}"),
             None,
         ));
         assert!(m.contains("no scenario"), "{m}");
@@ -337,7 +377,11 @@ mod bad_input {
         let models = models();
         let mut sim = Simulation::new(&models, 1.0).ok().unwrap();
         sim.step(0.3).ok().unwrap();
-        let (poses, obstacle, scan) = (sim.poses(), sim.obstacle(), sim.scan(0.0).ok().unwrap());
+        let (cars, obstacle, scan) = (
+            sim.read_cars(),
+            sim.read_obstacle(),
+            sim.scan(0.0).ok().unwrap(),
+        );
         for m in [
             message(sim.step(f64::NAN)),
             message(sim.step(-1.0)),
@@ -358,6 +402,9 @@ mod bad_input {
             message(sim.scan(2.0)),
             message(sim.scan(f64::NAN)),
             message(sim.history(0.0, f64::NAN)),
+            message(sim.set_gains(0.0, 2.0)),
+            message(sim.set_gains(2.0, 21.0)),
+            message(sim.set_theta_p(Some(f64::NAN))),
             message(Simulation::new(&models, f64::INFINITY)),
             message(dcbf_web::time_control_periods(
                 &models, "dcbf", "dopri5", 0.4, 1.0, 0.0,
@@ -371,8 +418,10 @@ mod bad_input {
         ] {
             assert!(m.contains("must be"), "{m}");
         }
-        assert_eq!(sim.poses(), poses);
-        assert_eq!(sim.obstacle(), obstacle);
+        let m = message(sim.drive(0.1, 0.0));
+        assert!(m.contains("driver is off"), "{m}");
+        assert_eq!(sim.read_cars(), cars);
+        assert_eq!(sim.read_obstacle(), obstacle);
         assert_eq!(sim.scan(0.0).ok().unwrap(), scan);
         assert_eq!(sim.barrier(), "footprint");
         assert!(sim.step(0.1).ok().unwrap() <= 1);
@@ -389,28 +438,66 @@ mod bad_input {
             )
         };
         let far = file(-40.0, 0.0);
-        let sim = Simulation::from_scenario(&models, far.as_bytes(), None)
+        // The file as bytes, as text or as an object of its shape: the same round.
+        let bytes = |text: &str| JsValue::from(js_sys::Uint8Array::from(text.as_bytes()));
+        let object = |text: &str| {
+            use serde::Serialize;
+            let value: serde_json::Value = serde_json::from_str(text).unwrap();
+            value
+                .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+                .unwrap()
+        };
+        let poses =
+            |sim: &Simulation| -> Vec<_> { sim.read_cars().iter().map(|c| c.pose).collect() };
+        let from_bytes = Simulation::from_scenario(&models, bytes(&far), None)
+            .ok()
+            .unwrap();
+        for value in [JsValue::from_str(&far), object(&far)] {
+            let sim = Simulation::from_scenario(&models, value, None)
+                .ok()
+                .unwrap();
+            assert_eq!(poses(&sim), poses(&from_bytes));
+            assert_eq!(sim.read_obstacle(), from_bytes.read_obstacle());
+        }
+        let m = message(Simulation::from_scenario(
+            &models,
+            JsValue::from_f64(3.0),
+            None,
+        ));
+        assert!(m.contains("expected the file's bytes"), "{m}");
+        let m = message(Simulation::from_scenario(
+            &models,
+            object("{\"scenarios\": 3}"),
+            None,
+        ));
+        assert!(m.contains("scenario"), "{m}");
+        let sim = Simulation::from_scenario(&models, bytes(&far), None)
             .ok()
             .unwrap();
         assert_eq!(sim.barrier(), "footprint");
-        let sim = Simulation::from_scenario(&models, far.as_bytes(), Some("disk".into()))
+        let sim = Simulation::from_scenario(&models, bytes(&far), Some("disk".into()))
             .ok()
             .unwrap();
         assert_eq!(sim.barrier(), "disk");
         let m = message(Simulation::from_scenario(
             &models,
-            far.as_bytes(),
+            bytes(&far),
             Some("box".into()),
         ));
         assert!(m.contains("must be"), "{m}");
         // The centre 15.6 m behind the disk's centre is outside the paper's disk (r = 15.5) but
         // its front corners are inside the footprint's (15.70 m).
         let near = file(-15.6, -12.0);
-        let m = message(Simulation::from_scenario(&models, near.as_bytes(), None));
+        let m = message(Simulation::from_scenario(
+            &models,
+            JsValue::from_str(&near),
+            None,
+        ));
         assert!(m.contains("unsafe start"), "{m}");
-        let mut sim = Simulation::from_scenario(&models, near.as_bytes(), Some("disk".into()))
-            .ok()
-            .unwrap();
+        let mut sim =
+            Simulation::from_scenario(&models, JsValue::from_str(&near), Some("disk".into()))
+                .ok()
+                .unwrap();
         let m = message(sim.set_barrier("footprint"));
         assert!(m.contains("outside the footprint mode's start set"), "{m}");
         assert_eq!(sim.barrier(), "disk");
@@ -441,7 +528,7 @@ mod bad_input {
     }
 }
 
-/// The named QP view, as JavaScript reads it, against the flat readings of the same QP.
+/// The named QP view, as JavaScript reads it, against the other readings of the same QP.
 #[cfg(target_arch = "wasm32")]
 mod qp_view {
     use super::*;
@@ -491,7 +578,7 @@ mod qp_view {
             let p = panel(&sim);
             assert!(!p.live && p.t <= sim.time() + 1e-9 && p.t > sim.time() - 0.011);
             assert_eq!((p.y.len(), p.yhat.len()), (2, 2));
-            assert_eq!(p.law, sim.backup_law());
+            assert_eq!(p.law, sim.read_rows().feasibility.law);
             // The footprint's four corner rows, the four bounds, then the certificate's.
             let roles: Vec<&Role> = p.rows.iter().map(|r| &r.role).collect();
             for k in 0..4 {
@@ -515,16 +602,16 @@ mod qp_view {
                 .iter()
                 .enumerate()
                 .all(|(i, r)| **r == Role::Feasibility { index: i }));
-            let count = |from: usize, to: usize| {
-                p.rows[from..to].iter().filter(|r| r.active).count() as f64
-            };
+            let count =
+                |from: usize, to: usize| p.rows[from..to].iter().filter(|r| r.active).count();
             let n = p.rows.len();
+            let active = sim.read_rows().active;
             assert_eq!(
-                sim.active_rows(),
-                vec![count(0, 4), count(4, 8), count(8, n)]
+                [active.barrier, active.bound, active.feasibility],
+                [count(0, 4), count(4, 8), count(8, n)]
             );
             // The rows hold at ŷ, and ŷ is what the QP reading says about relaxation.
-            assert_eq!(p.slack.is_some(), sim.qp()[4] == 1.0);
+            assert_eq!(p.slack.is_some(), sim.read_cars()[CAR_DCBF].qp.relaxed);
             for r in &p.rows {
                 let lhs = r.g[0] * p.yhat[0] + r.g[1] * p.yhat[1];
                 let h = r.loosened.unwrap_or(r.h);
@@ -532,12 +619,14 @@ mod qp_view {
             }
         }
         // A drop onto the dCBF car: the view is the live answer, relaxed, with its loosened rows.
-        let p = sim.poses();
-        sim.set_obstacle(p[4] + 3.0, p[5] + 1.0).ok().unwrap();
+        let p = sim.read_cars()[CAR_DCBF].pose;
+        sim.set_obstacle(p.px + 3.0, p.py + 1.0).ok().unwrap();
         let view = panel(&sim);
         assert!(view.live);
-        let qp = sim.qp();
-        assert_eq!(view.slack.unwrap_or(0.0), qp[4 + 1]);
+        assert_eq!(
+            view.slack.unwrap_or(0.0),
+            sim.read_cars()[CAR_DCBF].qp.slack
+        );
         if let Some(s) = view.slack {
             assert!(s > 0.0 && view.rows.iter().any(|r| r.loosened.is_some()));
         }
@@ -583,19 +672,22 @@ mod driver_and_knobs {
         assert!(sim.drive(0.1, 0.0).is_err(), "the driver is off");
         sim.set_driver(true).ok().unwrap();
         assert!(sim.driver() && sim.time() == 0.0);
-        let start = sim.controls();
+        let delta = |sim: &Simulation| -> Vec<f64> {
+            sim.read_cars().iter().map(|c| c.controls.delta).collect()
+        };
+        let start = delta(&sim);
         // Full left for half a second: both cars get the same command.
         sim.drive(0.4, 0.0).ok().unwrap();
         run_for(&mut sim, 0.5);
-        let u = sim.controls();
+        let u = delta(&sim);
         assert!((u[0] - (start[0] + 0.2)).abs() < 1e-6, "u̇ = y: {u:?}");
-        assert!(u[2] > start[2], "the filtered car steers left too: {u:?}");
+        assert!(u[1] > start[1], "the filtered car steers left too: {u:?}");
         // Then, from the start again, the vehicle stopped 30 m ahead of the unfiltered car, the
         // wheel let go and the throttle flat out for 8 s: the unfiltered car runs into the disk, the filtered one
         // never does.
         sim.restart().ok().unwrap();
-        let p = sim.poses();
-        let (x, y, heading) = (p[0], p[1], p[2]);
+        let p = sim.read_cars()[CAR_NODE].pose;
+        let (x, y, heading) = (p.px, p.py, p.theta);
         sim.set_obstacle_speed(0.0).ok().unwrap();
         sim.set_obstacle(x + 30.0 * heading.cos(), y + 30.0 * heading.sin())
             .ok()
@@ -608,7 +700,7 @@ mod driver_and_knobs {
         assert!(t[0].unsafe_samples > 0, "{t:?}");
         assert_eq!(t[1].unsafe_samples, 0, "{t:?}");
         assert_eq!(t[1].contacts, 0, "{t:?}");
-        assert!(sim.min_barriers()[CAR_DCBF] >= SAFE);
+        assert!(min_b(&sim)[CAR_DCBF] >= SAFE);
         // The tallies run across rounds, and start again when the driver is turned off.
         sim.reset(5.0).ok().unwrap();
         run_for(&mut sim, 1.0);
@@ -645,7 +737,7 @@ mod driver_and_knobs {
         assert_eq!(sim.time(), 0.0, "the round restarted");
         assert_eq!(gains(&sim).p, [1.5, 2.5]);
         run_for(&mut sim, 1.0);
-        assert!(sim.min_barriers()[CAR_DCBF] >= SAFE);
+        assert!(min_b(&sim)[CAR_DCBF] >= SAFE);
         // New rounds are drawn inside the start set of the gains in use.
         sim.reset(9.0).ok().unwrap();
         assert_eq!(gains(&sim).p, [1.5, 2.5]);
