@@ -4,9 +4,10 @@
 #   --build-only   build www/pkg/ and stop (what scripts/test.sh does before the browser test)
 #   --no-build     serve what www/pkg/ already holds
 #
-# The build: what it needs installed first (scripts/setup.sh --page: the wasm target and
-# wasm-bindgen-cli, once), dcbf-web in release for wasm32, then `wasm-bindgen --target web` into
-# www/pkg/ (generated, not committed; with dcbf_web.d.ts, the bindings' TypeScript types). The
+# The build: what it needs installed first (scripts/setup.sh --page: the wasm target,
+# wasm-bindgen-cli and, with npm, binaryen's wasm-opt, once), dcbf-web in release for wasm32, then
+# `wasm-bindgen --target web` into www/pkg/ (generated, not committed; with dcbf_web.d.ts, the
+# bindings' TypeScript types), then `wasm-opt -O3` when it shrinks the bundle. The
 # server is Python's http.server; it also sends the cross-origin-isolation headers, which give
 # the page's step-time plot a 5 µs timer instead of 100 µs. Any other static server works too.
 set -euo pipefail
@@ -20,7 +21,7 @@ for arg in "$@"; do
     --build-only) serve=0 ;;
     --no-build) build=0 ;;
     -h | --help)
-      sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'
+      sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'
       exit 0
       ;;
     *)
@@ -42,9 +43,30 @@ if [ "${build}" = 1 ]; then
   rm -rf www/pkg
   wasm-bindgen --target web --remove-name-section --out-dir www/pkg \
     target/wasm32-unknown-unknown/release/dcbf_web.wasm
-  size=$(wc -c <www/pkg/dcbf_web_bg.wasm)
-  gz=$(gzip -9 -c www/pkg/dcbf_web_bg.wasm | wc -c)
-  echo "serve: built www/pkg/ (dcbf_web_bg.wasm: ${size} bytes, ${gz} gzipped)"
+  wasm=www/pkg/dcbf_web_bg.wasm
+  sizes() { echo "$(wc -c <"$1") bytes, $(gzip -9 -c "$1" | wc -c) gzipped"; }
+  before=$(sizes "${wasm}")
+  # wasm-opt -O3 with the features rustc's output uses, kept only when it is smaller.
+  opt=scripts/tools/node_modules/.bin/wasm-opt
+  if [ -x "${opt}" ]; then
+    if "${opt}" -O3 --enable-simd --enable-bulk-memory --enable-nontrapping-float-to-int \
+      --enable-sign-ext --enable-mutable-globals --enable-reference-types --enable-multivalue \
+      "${wasm}" -o "${wasm}.opt"; then
+      if [ "$(wc -c <"${wasm}.opt")" -lt "$(wc -c <"${wasm}")" ]; then
+        mv "${wasm}.opt" "${wasm}"
+        echo "serve: wasm-opt -O3: ${before} -> $(sizes "${wasm}")"
+      else
+        rm -f "${wasm}.opt"
+        echo "serve: wasm-opt did not shrink the bundle; kept as built"
+      fi
+    else
+      rm -f "${wasm}.opt"
+      echo "serve: WARNING: wasm-opt failed; the bundle is kept as built (unoptimised)" >&2
+    fi
+  else
+    echo "serve: wasm-opt is not installed (scripts/setup.sh --page needs npm); the bundle is not optimised"
+  fi
+  echo "serve: built www/pkg/ (dcbf_web_bg.wasm: $(sizes "${wasm}"))"
 fi
 
 if [ "${serve}" = 1 ]; then

@@ -2,10 +2,11 @@
 # Idempotent set-up of everything the tests need beyond the Rust toolchain:
 #  - the wasm32-unknown-unknown target,
 #  - wasm-bindgen-cli at exactly the version of the wasm-bindgen crate in Cargo.lock,
+#  - binaryen's wasm-opt from npm (scripts/tools/), when npm is there,
 #  - Debian's chromium and the browser test's npm packages (tests/browser/).
 # Safe to run again: each step checks first and does nothing when already done.
 #
-#   --page   only what building the page needs (the wasm target and wasm-bindgen-cli), as
+#   --page   only what building the page needs (the wasm target, wasm-bindgen-cli, wasm-opt), as
 #            scripts/serve.sh asks for it
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -50,6 +51,19 @@ if [ "${have}" != "${want}" ]; then
   # --locked can fail when the registry lacks the newest lock-file versions; the version pin is
   # what matters here.
   cargo install wasm-bindgen-cli --version "${want}" --force
+fi
+# binaryen's wasm-opt (pinned in scripts/tools/package-lock.json), which shrinks the page's
+# bundle; installed again only when the lock file changed (a copy is its stamp). Without npm the
+# page still builds, unoptimised (scripts/serve.sh says so).
+tools_stamp=scripts/tools/node_modules/.dcbf-package-lock.json
+if command -v npm >/dev/null 2>&1; then
+  if ! cmp -s scripts/tools/package-lock.json "${tools_stamp}" 2>/dev/null; then
+    echo "setup: installing wasm-opt (binaryen, npm ci in scripts/tools)"
+    (cd scripts/tools && npm ci --no-audit --no-fund --loglevel=error)
+    cp scripts/tools/package-lock.json "${tools_stamp}"
+  fi
+else
+  echo "setup: npm not found: the page's bundle will not be optimised with wasm-opt"
 fi
 if [ "${page_only}" = 1 ]; then
   echo "setup: ok for the page (wasm32 target, wasm-bindgen ${want})"
