@@ -488,26 +488,41 @@ function resize() {
   }
   const r = $('road').getBoundingClientRect();
   state.view = { w: r.width, h: r.height };
-  // 90 m of road across a wide window; a narrow one shows less of it (at least 45 m), so that
-  // the cars stay big enough to see and grab.
-  const metres = Math.min(VIEW_METRES.x, Math.max(VIEW_METRES.x / 2, r.width / 9));
+  // 90 m of road across a wide window; a narrow one shows less of it (at least 52 m: a start
+  // and the vehicle ahead of it still fit), so that the cars stay big enough to see and grab.
+  const metres = Math.min(VIEW_METRES.x, Math.max(52, r.width / 9));
   state.camera.scale = Math.min(r.width / metres, r.height / VIEW_METRES.y);
+  if (state.sim) snapCamera();
 }
 
+/// Where the camera looks: the two ego cars in the left part of the view, the road ahead of them
+/// shown; and, whenever the cars and the preceding vehicle fit in the view together, the vehicle
+/// too (on a narrow screen the cars' place alone would leave it off to the right).
 function cameraTarget() {
   const cars = state.sim.cars();
-  const x = (cars[NODE].pose.px + cars[DCBF].pose.px) / 2;
-  return x + 0.15 * (state.view.w / state.camera.scale);
+  const xs = [cars[NODE].pose.px, cars[DCBF].pose.px];
+  const view = state.view.w / state.camera.scale;
+  const ahead = (xs[0] + xs[1]) / 2 + 0.15 * view;
+  const margin = 0.04 * view + EGO_SIZE.length / 2;
+  const o = state.sim.obstacle();
+  const lo = Math.min(...xs, o.cx - o.length / 2);
+  const hi = Math.max(...xs, o.cx + o.length / 2);
+  const [from, to] = [hi + margin - view / 2, lo - margin + view / 2];
+  return from <= to ? Math.min(Math.max(ahead, from), to) : ahead;
 }
 
 function snapCamera() {
   state.camera.x = cameraTarget();
 }
 
-/// The camera moves with the cars (their mean is smooth); it holds still while dragging, so that
-/// the road does not slide under the pointer.
-function followCamera() {
-  if (!state.drag) state.camera.x = cameraTarget();
+/// The camera moves with the cars, easing toward its target (0.2 s), so that the vehicle coming
+/// into or leaving the framing does not jerk the view; it holds still while dragging, so that the
+/// road does not slide under the pointer.
+function followCamera(dt) {
+  if (state.drag) return;
+  const target = cameraTarget();
+  const k = Math.min(1, dt / 0.2);
+  state.camera.x += (target - state.camera.x) * k;
 }
 
 function toScreen(x, y) {
@@ -631,7 +646,7 @@ function frame(now) {
     lastFrame = now;
     step(dt, now);
     trackRelaxations(now);
-    followCamera();
+    followCamera(dt);
     drawRoad(now);
     drawBring();
     drawPlots();

@@ -5,7 +5,8 @@
 // Environment: DCBF_URL (the served www/, required), DCBF_ARTIFACTS (folder for screenshots and
 // results.json; default target/browser-artifacts/), DCBF_NATIVE (JSON from
 // `cargo run --release -p dcbf-web --example step_time`, for the step-time comparison),
-// DCBF_UPDATE_SCREENSHOT=1 (also write www/screenshot.png), CHROMIUM (default /usr/bin/chromium).
+// DCBF_UPDATE_SCREENSHOT=1 (also write www/screenshot.png and www/screenshot-qp.png), CHROMIUM
+// (default /usr/bin/chromium).
 //
 // Speed is reported, never asserted (a loaded CI machine is no reason to fail).
 import { after, before, test } from 'node:test';
@@ -270,6 +271,14 @@ test('a phone: 390 x 844 with touch, nothing wider than the screen, captions who
     // The narrow view shows less road: move the vehicle into it with the keyboard, then drag
     // it 4 m back along the road with a real touch gesture.
     await phone.evaluate(() => document.getElementById('road').scrollIntoView({ block: 'center' }));
+    // The start frames the cars and the vehicle ahead together, narrow as the road is.
+    const first = await phone.evaluate(() => {
+      const o = window.dcbfDemo.obstacle;
+      const c = window.dcbfDemo.toClient(o.x + o.length / 2, o.y);
+      const r = document.getElementById('road').getBoundingClientRect();
+      return { right: c.x, road: r.right };
+    });
+    assert.ok(first.right <= first.road, `the vehicle is off the view at the start: ${JSON.stringify(first)}`);
     await phone.focus('#road');
     for (let k = 0; k < 10; k++) {
       const o = await phone.evaluate(() => window.dcbfDemo.obstacle);
@@ -584,6 +593,7 @@ test('10 s at 40 % noise, footprint: the dCBF car stays safe and never touches t
   assert.equal(node.error, null);
   await shot('03-after-10s.png');
   const qp = await checkQpPanel('03-qp-panel.png');
+  if (process.env.DCBF_UPDATE_SCREENSHOT === '1') copyFileSync(join(artifacts, '03-qp-panel.png'), join(root, 'www/screenshot-qp.png'));
   assert.equal(qp.slack, null, 'solved as posed from a start in the set');
   assert.ok(!qp.live && Math.abs(qp.t - (await demo('time'))) < 0.011, JSON.stringify(qp));
 });
