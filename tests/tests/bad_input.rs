@@ -129,7 +129,7 @@ fn every_command_names_the_bad_scenario_file_and_entry() {
             &out,
         );
         refused(
-            &["generate", "--scenarios", f, "--episodes", "1", "--out", o],
+            &["generate", "--scenarios", f, "--count", "1", "--out", o],
             needles,
             &out,
         );
@@ -301,9 +301,9 @@ fn train_names_the_bad_dataset_file_and_entry() {
         "generate",
         "--out",
         data.to_str().unwrap(),
-        "--episodes",
+        "--count",
         "3",
-        "--steps",
+        "--periods",
         "12",
         "--seed",
         "2",
@@ -422,7 +422,7 @@ fn no_command_writes_into_a_folder_that_holds_data_without_force() {
         &busy,
     );
     refused(
-        &["generate", "--episodes", "1", "--steps", "5", "--out", b],
+        &["generate", "--count", "1", "--periods", "5", "--out", b],
         &["--force", "busy"],
         &busy,
     );

@@ -53,6 +53,80 @@ fn bad_flags_are_rejected() {
         Cli::try_parse_from(["trainer", "audit", "--substeps", "0", "--solver", "rk4"]).unwrap();
     let err = run(&cli, &mut Vec::new()).unwrap_err();
     assert!(err.to_string().contains("substeps"), "{err}");
-    let cli = Cli::try_parse_from(["trainer", "audit", "--theta-p=-1"]).unwrap();
+    let cli = Cli::try_parse_from(["trainer", "audit", "--theta-p-value=-1"]).unwrap();
     assert!(run(&cli, &mut Vec::new()).is_err());
+}
+
+/// One vocabulary: counts are `--count`, episode lengths `--periods`, a training noise range
+/// `--noise-max`, a fixed ϑp `--theta-p-value`; the older names still parse, to the same
+/// arguments.
+#[test]
+fn the_older_flag_names_parse_as_the_new_ones() {
+    let debug = |args: &[&str]| format!("{:?}", Cli::try_parse_from(args).unwrap());
+    for (new, old) in [
+        (
+            &[
+                "trainer",
+                "generate",
+                "--out",
+                "d",
+                "--count",
+                "3",
+                "--periods",
+                "4",
+            ][..],
+            &[
+                "trainer",
+                "generate",
+                "--out",
+                "d",
+                "--episodes",
+                "3",
+                "--steps",
+                "4",
+            ][..],
+        ),
+        (
+            &["trainer", "soak", "--count", "5"],
+            &["trainer", "soak", "--per-cell", "5"],
+        ),
+        (
+            &["trainer", "audit", "--theta-p-value", "3"],
+            &["trainer", "audit", "--theta-p", "3"],
+        ),
+        (
+            &[
+                "trainer",
+                "train",
+                "--data",
+                "d",
+                "--model",
+                "node",
+                "--out",
+                "o",
+                "--noise-max",
+                "0.2",
+            ],
+            &[
+                "trainer", "train", "--data", "d", "--model", "node", "--out", "o", "--noise",
+                "0.2",
+            ],
+        ),
+    ] {
+        assert_eq!(debug(new), debug(old));
+    }
+}
+
+#[test]
+fn completions_are_printed_for_each_shell_and_name_the_subcommands() {
+    for shell in ["bash", "zsh", "fish", "powershell", "elvish"] {
+        let cli = Cli::try_parse_from(["trainer", "completions", shell]).unwrap();
+        let mut out = Vec::new();
+        run(&cli, &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        for word in ["simulate", "soak", "reproduce", "barrier", "theta-p-value"] {
+            assert!(text.contains(word), "{shell}: no {word}");
+        }
+    }
+    assert!(Cli::try_parse_from(["trainer", "completions", "tcsh"]).is_err());
 }

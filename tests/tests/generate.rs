@@ -23,17 +23,7 @@ fn generate(args: &[&str]) -> anyhow::Result<String> {
 fn a_small_dataset_is_safe_complete_resumable_and_checked() {
     let dir = temp_dir("small");
     let d = dir.to_str().unwrap();
-    let report = generate(&[
-        "--out",
-        d,
-        "--episodes",
-        "4",
-        "--steps",
-        "60",
-        "--seed",
-        "5",
-    ])
-    .unwrap();
+    let report = generate(&["--out", d, "--count", "4", "--periods", "60", "--seed", "5"]).unwrap();
     assert!(report.contains("(0 resumed)"), "{report}");
     let ds = load(&dir).unwrap();
     assert_eq!(ds.episodes.len(), 4);
@@ -55,17 +45,7 @@ fn a_small_dataset_is_safe_complete_resumable_and_checked() {
     // Resume: drop one finished episode; a rerun regenerates it and keeps the others.
     let before = fs::read(dir.join("episodes/0002.safetensors")).unwrap();
     fs::remove_file(dir.join("episodes/0002.json")).unwrap();
-    let report = generate(&[
-        "--out",
-        d,
-        "--episodes",
-        "4",
-        "--steps",
-        "60",
-        "--seed",
-        "5",
-    ])
-    .unwrap();
+    let report = generate(&["--out", d, "--count", "4", "--periods", "60", "--seed", "5"]).unwrap();
     assert!(report.contains("(3 resumed)"), "{report}");
     assert_eq!(
         fs::read(dir.join("episodes/0002.safetensors")).unwrap(),
@@ -74,17 +54,8 @@ fn a_small_dataset_is_safe_complete_resumable_and_checked() {
     );
 
     // Other settings in the same folder are refused without --force.
-    let err = generate(&[
-        "--out",
-        d,
-        "--episodes",
-        "4",
-        "--steps",
-        "50",
-        "--seed",
-        "5",
-    ])
-    .unwrap_err();
+    let err =
+        generate(&["--out", d, "--count", "4", "--periods", "50", "--seed", "5"]).unwrap_err();
     assert!(err.to_string().contains("--force"), "{err}");
     assert!(load(&dir).is_ok(), "the refused run changed nothing");
 
@@ -124,9 +95,9 @@ fn the_footprint_expert_keeps_the_body_off_and_a_dataset_keeps_its_mode() {
     let args = [
         "--out",
         f,
-        "--episodes",
+        "--count",
         "2",
-        "--steps",
+        "--periods",
         "25",
         "--seed",
         "3",
@@ -164,16 +135,7 @@ fn the_footprint_expert_keeps_the_body_off_and_a_dataset_keeps_its_mode() {
     // A disk dataset is not resumed as a footprint one (nor the other way round).
     let disk = temp_dir("disk-mode");
     let d = disk.to_str().unwrap();
-    let disk_args = [
-        "--out",
-        d,
-        "--episodes",
-        "2",
-        "--steps",
-        "25",
-        "--seed",
-        "3",
-    ];
+    let disk_args = ["--out", d, "--count", "2", "--periods", "25", "--seed", "3"];
     generate(&disk_args).unwrap();
     let marker = fs::read(disk.join("generate.json")).unwrap();
     assert!(!String::from_utf8_lossy(&marker).contains("barrier"));
@@ -223,9 +185,9 @@ fn footprint_starts_from_a_file_are_checked_against_the_footprint_start_set() {
         generate(&[
             "--out",
             out.to_str().unwrap(),
-            "--episodes",
+            "--count",
             "2",
-            "--steps",
+            "--periods",
             "5",
             "--scenarios",
             path.to_str().unwrap(),
@@ -252,9 +214,9 @@ fn footprint_starts_from_a_file_are_checked_against_the_footprint_start_set() {
         generate(&[
             "--out",
             out.to_str().unwrap(),
-            "--episodes",
+            "--count",
             "1",
-            "--steps",
+            "--periods",
             "5",
             "--scenarios",
             path.to_str().unwrap(),

@@ -125,7 +125,7 @@ const RELAXING_CELL: [&str; 10] = [
     "1",
     "--integrators",
     "abm",
-    "--per-cell",
+    "--count",
     "1",
 ];
 
@@ -286,12 +286,12 @@ fn bad_soak_flags_are_rejected() {
     for bad in [
         &["soak", "--vehicles", "3"][..],
         &["soak", "--families", "nowhere"],
-        &["soak", "--quick", "--per-cell", "5"],
+        &["soak", "--quick", "--count", "5"],
         &["soak", "--barrier", "circle"],
         &["audit", "--feasibility", "maybe"],
     ] {
         assert!(Cli::try_parse_from(bad).is_err(), "{bad:?}");
     }
-    let (r, _) = trainer(&["soak", "--per-cell", "0"]);
-    one_line_error(r, &["--per-cell"]);
+    let (r, _) = trainer(&["soak", "--count", "0"]);
+    one_line_error(r, &["--count"]);
 }

@@ -30,9 +30,9 @@ fn dataset(name: &str) -> PathBuf {
         "generate",
         "--out",
         dir.to_str().unwrap(),
-        "--episodes",
+        "--count",
         "4",
-        "--steps",
+        "--periods",
         "24",
         "--seed",
         "3",
@@ -283,7 +283,7 @@ fn bad_input_is_refused_and_nothing_is_lost() {
     );
 
     // Flag values out of range.
-    for (flag, value) in [("--noise", "1.5"), ("--lr=-1", ""), ("--substeps", "0")] {
+    for (flag, value) in [("--noise-max", "1.5"), ("--lr=-1", ""), ("--substeps", "0")] {
         let mut a = train_args(d, "node", "/nonexistent/never", "1");
         a.push(flag);
         if !value.is_empty() {

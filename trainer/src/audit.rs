@@ -77,7 +77,7 @@ pub struct AuditArgs {
     /// Integrator.
     #[arg(long, value_enum, default_value = "dopri5")]
     pub solver: SolverKind,
-    /// Fixed steps per 0.1 s period for rk4, euler and abm.
+    /// Fixed steps per 0.1 s period for rk4, rk38, euler and abm.
     #[arg(long, default_value_t = 10)]
     pub substeps: usize,
     /// dopri5's relative tolerance.
@@ -89,8 +89,9 @@ pub struct AuditArgs {
     /// Periods per episode.
     #[arg(long, default_value_t = 100)]
     pub periods: usize,
-    /// The dCBF gain ϑp.
-    #[arg(long, default_value_t = 2.0)]
+    /// The dCBF gain ϑp, a value (the built-in references have no head to give it; `train
+    /// --theta-p` says how a model learns it).
+    #[arg(long = "theta-p-value", alias = "theta-p", default_value_t = 2.0)]
     pub theta_p: f64,
     /// Run the plain neural ODE `u̇ = y` instead of the filter (to see what the filter prevents).
     #[arg(long)]

@@ -39,15 +39,15 @@ pub struct GenerateArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Number of episodes (the paper: 201 = 200 train + 1 validation).
-    #[arg(long, default_value_t = 201)]
+    #[arg(long = "count", alias = "episodes", default_value_t = 201)]
     pub episodes: usize,
-    /// Periods of 0.1 s per episode.
-    #[arg(long, default_value_t = 100)]
+    /// Control periods of 0.1 s per episode.
+    #[arg(long = "periods", alias = "steps", default_value_t = 100)]
     pub steps: usize,
     /// Seed of the default sampler (ignored with --scenarios).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Take the starts from a scenario file instead of the sampler (its first --episodes entries).
+    /// Take the starts from a scenario file instead of the sampler (its first --count entries).
     #[arg(long)]
     pub scenarios: Option<PathBuf>,
     /// The NMPC's horizon in periods.
@@ -241,7 +241,7 @@ pub fn expert_episodes(count: usize, steps: usize, seed: u64) -> anyhow::Result<
 /// Runs `trainer generate`.
 pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.episodes == 0 || args.steps == 0 {
-        bail!("--episodes and --steps must be at least 1");
+        bail!("--count and --periods must be at least 1");
     }
     let mode = args.barrier.mode();
     let cfg = expert_config(args.steps, args.horizon, mode)?;
@@ -254,7 +254,7 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                 .with_context(|| path.display().to_string())?;
             if all.len() < args.episodes {
                 bail!(
-                    "{} holds {} scenarios, fewer than --episodes {}",
+                    "{} holds {} scenarios, fewer than --count {}",
                     path.display(),
                     all.len(),
                     args.episodes

@@ -130,6 +130,17 @@ pub enum Command {
     /// The whole pipeline in one command: generate → train both models → eval → (optionally)
     /// export the models for the page; `--quick` for a few-minute version.
     Reproduce(ReproduceArgs),
+    /// Print a completion script for a shell (bash, zsh, fish, powershell, elvish) to stdout:
+    /// `trainer completions bash > ~/.local/share/bash-completion/completions/trainer`.
+    Completions(CompletionsArgs),
+}
+
+/// Arguments of `trainer completions`.
+#[derive(Debug, clap::Args)]
+pub struct CompletionsArgs {
+    /// The shell.
+    #[arg(value_enum)]
+    pub shell: clap_complete::Shell,
 }
 
 /// Runs a parsed command line, writing its report to `out`.
@@ -143,5 +154,11 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Train(args) => train::run(args, out),
         Command::Eval(args) => eval::run(args, out),
         Command::Reproduce(args) => reproduce::run(args, out),
+        Command::Completions(args) => {
+            use clap::CommandFactory;
+            let mut cmd = Cli::command();
+            clap_complete::generate(args.shell, &mut cmd, "trainer", out);
+            Ok(())
+        }
     }
 }

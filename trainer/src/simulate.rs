@@ -111,10 +111,10 @@ pub struct SimulateArgs {
     /// LiDAR noise level q in [0, 1] (0.4 = the paper's 40 %).
     #[arg(long, default_value_t = 0.0)]
     pub noise: f64,
-    /// Integrator: adaptive dopri5, or fixed-step rk4 / abm with --substeps per 0.1 s period.
+    /// Integrator: adaptive dopri5, or a fixed-step method with --substeps per 0.1 s period.
     #[arg(long, value_enum, default_value = "dopri5")]
     pub solver: SolverKind,
-    /// Fixed steps per 0.1 s period for rk4, euler and abm.
+    /// Fixed steps per 0.1 s period for rk4, rk38, euler and abm.
     #[arg(long, default_value_t = 10)]
     pub substeps: usize,
     /// The dCBF's barrier mode and feasibility rows; the entries are checked against its start

@@ -26,7 +26,7 @@
 //! stream (the two integrators run the same episodes), each episode's noise, reference and
 //! network from its own seed, so the same seed gives the same table, and a subset of the grid
 //! (`--families`, `--references`, `--vehicles`, `--integrators`) the same episodes as the full
-//! grid's (episode `i` of a cell is reproduced with `--per-cell i+1` and the cell's filters).
+//! grid's (episode `i` of a cell is reproduced with `--count i+1` and the cell's filters).
 
 use crate::files::{check_output_dir, prepare_output_dir, write_atomic};
 use crate::SafetyArgs;
@@ -70,7 +70,7 @@ const LISTED_VIOLATIONS: usize = 40;
 #[derive(Debug, Args)]
 pub struct SoakArgs {
     /// Episodes per cell of the grid (112 cells; the default gives 10,080 episodes).
-    #[arg(long, default_value_t = 90)]
+    #[arg(long = "count", alias = "per-cell", default_value_t = 90)]
     pub per_cell: usize,
     /// Seed of every draw: the starts, the second vehicles, the references, the networks and
     /// the LiDAR noise.
@@ -752,7 +752,7 @@ fn relaxed(m: &EpisodeMetrics) -> bool {
 #[derive(Debug, Serialize)]
 struct Violation {
     cell: String,
-    /// The episode's index in its cell (`--per-cell` one more reproduces it).
+    /// The episode's index in its cell (`--count` one more reproduces it).
     episode: usize,
     /// The scenario's seed.
     seed: u64,
@@ -811,7 +811,7 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.per_cell
     };
     if per_cell == 0 {
-        bail!("--per-cell must be at least 1");
+        bail!("--count (episodes per cell) must be at least 1");
     }
     if let Some(dir) = &args.out {
         check_output_dir(dir, args.force)?;

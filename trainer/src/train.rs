@@ -83,7 +83,8 @@ pub struct TrainArgs {
     /// The ODE solver of each period.
     #[arg(long, value_enum, default_value = "rk4")]
     pub solver: TrainSolver,
-    /// RK4 steps per period.
+    /// Fixed RK4 steps per 0.1 s period (the paper trains with one; `simulate` and `audit`
+    /// default to 10, their accurate setting).
     #[arg(long, default_value_t = 1)]
     pub substeps: usize,
     /// Seed of the weights, the shuffling and the noise.
@@ -98,8 +99,9 @@ pub struct TrainArgs {
     /// RMSprop learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
-    /// Largest LiDAR noise level of the augmentation (fraction of the range; 0 disables it).
-    #[arg(long, default_value_t = 0.6)]
+    /// Largest LiDAR noise level of the augmentation, in [0, 1] (each sequence draws its level
+    /// up to it; 0 disables it). `simulate` and `eval` take `--noise`, the one level they run at.
+    #[arg(long = "noise-max", alias = "noise", default_value_t = 0.6)]
     pub noise: f64,
     /// How ϑp is trained (dCBF only).
     #[arg(long, value_enum, default_value = "head")]
@@ -346,7 +348,7 @@ fn check_args(args: &TrainArgs) -> anyhow::Result<()> {
         bail!("--lr must be a positive number, got {}", args.lr);
     }
     if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
-        bail!("--noise must be in [0, 1], got {}", args.noise);
+        bail!("--noise-max must be in [0, 1], got {}", args.noise);
     }
     if args.val_episodes == 0 {
         bail!("--val-episodes must be at least 1 (the best checkpoint is chosen on it)");

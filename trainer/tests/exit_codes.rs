@@ -30,7 +30,7 @@ fn unknown_flags_and_values_fail_with_a_reason() {
 fn out_of_range_numbers_fail_with_one_line() {
     for args in [
         &["audit", "--count", "0"][..],
-        &["audit", "--theta-p=-1"],
+        &["audit", "--theta-p-value=-1"],
         &["audit", "--rtol=-1"],
         &["audit", "--solver", "rk4", "--substeps", "0"],
     ] {
