@@ -59,10 +59,17 @@ fn main() {
         };
         rows.push(format!(
             "  \"round_{barrier}\": {{\"minB\": {}, \"minBItems\": {}, \"contacts\": {}}}",
-            list(sim.read_cars().iter().map(|c| c.min_b).collect()),
-            list(sim.read_cars().iter().map(|c| c.min_b_items).collect()),
+            list(sim.scene().read_cars().iter().map(|c| c.min_b).collect()),
             list(
-                sim.read_cars()
+                sim.scene()
+                    .read_cars()
+                    .iter()
+                    .map(|c| c.min_b_items)
+                    .collect()
+            ),
+            list(
+                sim.scene()
+                    .read_cars()
                     .iter()
                     .map(|c| c.contacts.samples as f64)
                     .collect()

@@ -1,7 +1,7 @@
-//! What the page reads of a [`crate::Simulation`], with names: each reading is a plain struct
-//! that the bindings hand to JavaScript as an object (`serde-wasm-bindgen`), and that Rust callers
-//! (the tests, natively) read directly through the `read_*` methods. Flat typed arrays remain
-//! only where volume matters: a car's history, its LiDAR scan and rays, its step times.
+//! What the page reads of a [`crate::Scene`], with names: each reading is a plain struct that
+//! [`crate::Simulation`] hands to JavaScript as an object (`serde-wasm-bindgen`), and that Rust
+//! callers (the tests, natively) read through the scene's `read_*` methods. Flat typed arrays
+//! remain only where volume matters: a car's history, its LiDAR scan and rays, its step times.
 
 use dcbf_core::filter::QpView;
 use serde::Serialize;
@@ -59,7 +59,7 @@ pub struct ContactReading {
     pub touching: bool,
 }
 
-/// One car at the display time ([`crate::Simulation::read_cars`]).
+/// One car at the display time ([`crate::Scene::read_cars`]).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "camelCase")]
 pub struct CarReading {
@@ -136,7 +136,7 @@ pub struct FeasibilityReading {
     pub rows: usize,
 }
 
-/// The dCBF car's rows at the display time ([`crate::Simulation::read_rows`]).
+/// The dCBF car's rows at the display time ([`crate::Scene::read_rows`]).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "camelCase")]
 pub struct RowsReading {
@@ -177,7 +177,7 @@ pub struct Bounds {
     pub accel_max: f64,
 }
 
-/// The dCBF car's QP, whole ([`crate::Simulation::read_qp`]).
+/// The dCBF car's QP, whole ([`crate::Scene::read_qp`]).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "camelCase")]
 pub struct QpPanel {

@@ -1,686 +1,39 @@
-//! `Simulation`: the live demo's scene over `dcbf-core`'s simulator.
-//!
-//! Two ego cars start from the same state: car [`CAR_NODE`] is driven by the plain neural ODE
-//! (`u̇ = y`), car [`CAR_DCBF`] by the dCBF model (`u̇ = BarrierNet(x, u, y)`); with the ghost on,
-//! car [`CAR_NMPC`] is driven by the NMPC expert. Each car is its own `dcbf_core` simulation of
-//! the same scenario (the same seed, so the same noise stream); the preceding vehicle, the noise
-//! and the solver are changed on all of them at once.
-//!
-//! The dCBF car's safety rows follow the barrier mode ([`Simulation::set_barrier`]): the ego's
-//! four corners kept outside the enlarged disk (`"footprint"`, the page's default, which keeps
-//! the whole rectangle off the vehicle) or its centre outside the paper's disk (`"disk"`), with
-//! the feasibility layer in both. A round's start is drawn inside both modes' start sets (with
-//! the dCBF model's gains), so switching the mode restarts the same start.
-//!
-//! Time: the simulation runs whole 0.1 s control periods, ahead of a *display time* that
-//! [`Simulation::step`] moves by the wall-clock time times the speed; every reading is the
-//! recorded 0.01 s sample at the display time, so the page moves smoothly at any frame rate.
+//! `Simulation`: the JavaScript binding of the page's [`Scene`]. Every method converts what
+//! JavaScript hands in, calls the scene and converts back: errors to `JsError`s, readings to
+//! plain objects (`serde-wasm-bindgen`, with the TypeScript interfaces of
+//! [`crate::readings`]). The scene's maths and bookkeeping live in [`crate::scene`], which is
+//! plain Rust and tested natively.
 
-use crate::args::{count, in_range, index, js, seed};
-use crate::clock::now_ms;
+use crate::args::js;
 use crate::models::Models;
-use crate::readings::{
-    to_js, ActiveRows, Bounds, CarReading, Circle, ContactReading, Controls, FeasibilityReading,
-    GainsReading, ItemReading, Pose, QpPanel, QpStatusReading, RowsReading, Tally, VehicleReading,
-};
-use dcbf_core::config::CaseStudy;
-use dcbf_core::filter::QpView;
-use dcbf_core::geometry::{rects_overlap, Rect};
-use dcbf_core::hocbf::BarrierMode;
-use dcbf_core::integrator::{Dopri5Options, Method};
-use dcbf_core::lidar::LidarConfig;
-use dcbf_core::metrics::Sample;
-use dcbf_core::nmpc::NmpcConfig;
-use dcbf_core::policy::Policy;
-use dcbf_core::safety::Safety;
-use dcbf_core::sampler::StartSampler;
-use dcbf_core::scenario::{parse_scenarios_with, Scenario};
-use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation as CoreSim};
-use std::collections::VecDeque;
+use crate::readings::to_js;
+use crate::scene::{self, Scene};
 use wasm_bindgen::prelude::*;
 
-/// Index of the neural-ODE car.
-pub const CAR_NODE: usize = 0;
-/// Index of the dCBF car.
-pub const CAR_DCBF: usize = 1;
-/// Index of the NMPC ghost (present when the ghost is on).
-pub const CAR_NMPC: usize = 2;
-
-/// Periods of one round: 30 s, then the page starts a new one.
-const ROUND_PERIODS: usize = 300;
-/// Wall-clock time one [`Simulation::step`] call takes into account at most, s (a tab that was
-/// in the background does not make the page catch up for seconds).
-const MAX_WALL_STEP: f64 = 0.25;
-/// Control periods one [`Simulation::step`] call runs at most.
-const MAX_PERIODS_PER_CALL: usize = 20;
-/// Control-period times kept per car, for the plot and the statistics.
-const STEP_TIMES_KEPT: usize = 1200;
-/// Largest speed-up of simulated time over wall-clock time.
-const MAX_SPEED: f64 = 20.0;
-/// Largest preceding-vehicle speed the page may set, m/s.
-const MAX_OBSTACLE_SPEED: f64 = 40.0;
-/// Largest |coordinate| of a dragged preceding vehicle, m.
-const MAX_COORDINATE: f64 = 1e6;
-/// The barrier mode of a new [`Simulation`].
-const DEFAULT_BARRIER: BarrierMode = BarrierMode::Footprint;
-/// Largest |steering rate| (rad/s) and |jerk| (m/s³) a driver may command.
-const MAX_COMMAND: [f64; 2] = [10.0, 100.0];
-/// Range of the class-K gains and of a fixed `ϑp` the page may set.
-const GAIN_RANGE: (f64, f64) = (0.1, 20.0);
-/// QPs the dCBF car keeps (its audited samples): two periods' and a live change's.
-const QP_VIEWS_KEPT: usize = 32;
-/// Starts of the footprint's set drawn for one seed before giving up on one that is also in
-/// the disk's.
-const MAX_START_DRAWS: usize = 100;
-
-/// The two solvers the page offers: adaptive Dormand–Prince 5(4) and the fixed-step mode that
-/// keeps the filtered bicycle safe at every sample.
-fn method(name: &str) -> Result<Method, JsError> {
-    match name {
-        "dopri5" => Ok(Method::Dopri5(Dopri5Options::default())),
-        "fixed" => Ok(Method::SAFE_FIXED),
-        other => Err(js(format!(
-            "solver = {other:?}: must be \"dopri5\" or \"fixed\""
-        ))),
-    }
-}
-
-/// The page's two barrier modes: `"footprint"` (the ego's four corners) and `"disk"` (the
-/// paper's: the ego's centre).
-fn barrier_mode(name: &str) -> Result<BarrierMode, JsError> {
-    BarrierMode::parse(name).ok_or_else(|| {
-        js(format!(
-            "barrier = {name:?}: must be \"footprint\" or \"disk\""
-        ))
-    })
-}
-
-/// The safety setting of `mode`: its rows and the feasibility layer.
-fn safety(mode: BarrierMode) -> Safety {
-    Safety {
-        barrier: mode,
-        ..Safety::default()
-    }
-}
-
-/// One ego car: its simulation and what the page reads of it.
-#[derive(Debug)]
-struct Car {
-    sim: CoreSim,
-    /// The LiDAR scan held over the last period run (the one that contains the display time).
-    held: Vec<f64>,
-    /// Time of each of the last control periods (the LiDAR cast and the integration), ms.
-    step_ms: VecDeque<f64>,
-    /// Smallest recorded `b` since the round started.
-    min_b: f64,
-    /// Smallest recorded `b_q` of the barrier mode's items (the corners' in footprint mode).
-    min_b_items: f64,
-    /// Recorded samples at which the ego's rectangle touched the preceding vehicle's.
-    contacts: usize,
-    /// Recorded samples with `b < 0`.
-    unsafe_samples: usize,
-    /// The ego's length and width, m.
-    ego: [f64; 2],
-    /// Recorded samples whose QP was relaxed, and the largest slack.
-    relaxed: usize,
-    max_slack: f64,
-    /// The filter's answer at the current state right after a live change (a drop), until the
-    /// next period runs.
-    live: Option<Sample>,
-    /// Why the car stopped, if it did (the others go on).
-    error: Option<String>,
-}
-
-/// `tally` with `car`'s round added.
-fn tally_plus(tally: Tally, car: &Car) -> Tally {
-    let ran = car.sim.period() > 0;
-    Tally {
-        rounds: tally.rounds + usize::from(ran),
-        samples: tally.samples + if ran { car.sim.samples().len() } else { 0 },
-        unsafe_samples: tally.unsafe_samples + car.unsafe_samples,
-        contacts: tally.contacts + car.contacts,
-    }
-}
-
-/// The names of the barrier mode's items, in the order of their rows.
-fn item_names(mode: BarrierMode) -> &'static [&'static str] {
-    match mode {
-        BarrierMode::Footprint => &["front-left", "front-right", "rear-left", "rear-right"],
-        BarrierMode::Disk => &["centre"],
-    }
-}
-
-impl Car {
-    fn new(
-        controller: Controller,
-        reference: ReferenceSpec,
-        scene: &Scene,
-    ) -> Result<Self, JsError> {
-        let filtered = controller == Controller::Dcbf;
-        let cfg = SimConfig {
-            case: scene.case.clone(),
-            lidar: LidarConfig {
-                noise: scene.noise,
-                ..LidarConfig::default()
-            },
-            method: scene.method,
-            controller,
-            safety: scene.safety.clone(),
-        };
-        let mut sim = CoreSim::new(cfg, &scene.scenario, reference).map_err(js)?;
-        sim.keep_qp_views(QP_VIEWS_KEPT);
-        // The start's QP too (its sample was recorded before the views were kept); the audit
-        // changes nothing the round depends on.
-        if filtered {
-            sim.audit_now().map_err(js)?;
-        }
-        let mut car = Self {
-            held: sim.scan().to_vec(),
-            sim,
-            step_ms: VecDeque::with_capacity(STEP_TIMES_KEPT),
-            min_b: f64::INFINITY,
-            min_b_items: f64::INFINITY,
-            contacts: 0,
-            unsafe_samples: 0,
-            ego: [scene.case.ego_length, scene.case.ego_width],
-            relaxed: 0,
-            max_slack: 0.0,
-            live: None,
-            error: None,
-        };
-        car.account(0);
-        Ok(car)
-    }
-
-    /// Runs one control period, timing the control work; a failure stops this car only.
-    fn period(&mut self) {
-        if self.error.is_some() || self.sim.done() {
-            return;
-        }
-        let seen = self.sim.samples().len();
-        self.live = None;
-        let t0 = now_ms();
-        let work = self.sim.sense().and_then(|()| {
-            self.held.copy_from_slice(self.sim.scan());
-            self.sim.advance()
-        });
-        let elapsed = now_ms() - t0;
-        match work.and_then(|()| self.sim.record()) {
-            Ok(()) => {
-                if self.step_ms.len() == STEP_TIMES_KEPT {
-                    self.step_ms.pop_front();
-                }
-                self.step_ms.push_back(elapsed);
-                self.account(seen);
-            }
-            Err(e) => self.error = Some(e.to_string()),
-        }
-    }
-
-    /// Folds the samples from `from` on into the round's minima, contacts and relaxation
-    /// counts.
-    fn account(&mut self, from: usize) {
-        let o = self.sim.obstacles()[0];
-        for s in &self.sim.samples()[from..] {
-            self.min_b = self.min_b.min(s.b);
-            self.min_b_items = self.min_b_items.min(s.b_items);
-            if s.b < 0.0 {
-                self.unsafe_samples += 1;
-            }
-            let vehicle = Rect {
-                cx: s.obstacle[0],
-                cy: s.obstacle[1],
-                heading: 0.0,
-                length: o.length,
-                width: o.width,
-            };
-            if rects_overlap(&self.rect(&s.x), &vehicle) {
-                self.contacts += 1;
-            }
-            if s.relaxed {
-                self.relaxed += 1;
-                self.max_slack = self.max_slack.max(s.slack);
-            }
-        }
-    }
-
-    /// The ego's rectangle at state `x`.
-    fn rect(&self, x: &[f64; 4]) -> Rect {
-        Rect {
-            cx: x[0],
-            cy: x[1],
-            heading: x[2],
-            length: self.ego[0],
-            width: self.ego[1],
-        }
-    }
-
-    /// Whether the ego's rectangle at the sample of time `t` touches a preceding vehicle as
-    /// it is now.
-    fn contact_at(&self, t: f64) -> bool {
-        let s = self.sample_at(t);
-        let ego = self.rect(&s.x);
-        self.sim
-            .obstacle_rects(s.t)
-            .iter()
-            .any(|r| rects_overlap(&ego, r))
-    }
-
-    /// The recorded sample at time `t` (the last one at or before it).
-    fn sample_at(&self, t: f64) -> &Sample {
-        let samples = self.sim.samples();
-        let i = samples.partition_point(|s| s.t <= t + 1e-9);
-        &samples[i.saturating_sub(1)]
-    }
-
-    /// After a live change: the new scan is shown, and the filter's answer to the new scene.
-    fn changed(&mut self) {
-        self.held.copy_from_slice(self.sim.scan());
-        match self.sim.audit_now() {
-            Ok(s) => self.live = Some(s),
-            Err(e) => self.error = Some(e.to_string()),
-        }
-    }
-
-    /// The QP status shown: the answer to a live change, else the sample at time `t`.
-    fn qp_at(&self, t: f64) -> &Sample {
-        self.live.as_ref().unwrap_or_else(|| self.sample_at(t))
-    }
-
-    /// The whole QP behind [`Self::qp_at`], with its time (`None` without a filter).
-    fn qp_view_at(&self, t: f64) -> Option<(f64, &QpView)> {
-        let t = if self.live.is_some() {
-            f64::INFINITY
-        } else {
-            t
-        };
-        self.sim.qp_view_at(t)
-    }
-}
-
-/// What every car shares.
-#[derive(Clone, Debug)]
-struct Scene {
-    case: CaseStudy,
-    scenario: Scenario,
-    noise: f64,
-    method: Method,
-    safety: Safety,
-}
-
 /// The live demo: the neural-ODE car, the dCBF car and optionally the NMPC ghost, around one
-/// preceding vehicle.
+/// preceding vehicle (see [`Scene`]).
 #[wasm_bindgen]
 #[derive(Debug)]
 pub struct Simulation {
-    models: Models,
     scene: Scene,
-    solver: String,
-    speed: f64,
-    ghost: bool,
-    cars: Vec<Car>,
-    periods: usize,
-    display: f64,
-    /// Whether the visitor drives (both ego cars take the driver's commands).
-    driver: bool,
-    /// The class-K gains chosen on the page (`None`: the dCBF model's).
-    gains: Option<[f64; 2]>,
-    /// A fixed `ϑp` chosen on the page (`None`: the model's head).
-    theta_p: Option<f64>,
-    /// Each car's counts over the finished rounds since the mode changed.
-    tally: Vec<Tally>,
 }
 
 impl Simulation {
-    fn build(
-        models: &Models,
-        scenario: Scenario,
-        ghost: bool,
-        mode: BarrierMode,
-    ) -> Result<Self, JsError> {
-        let case = CaseStudy {
-            periods: ROUND_PERIODS,
-            ..CaseStudy::default()
-        };
-        let scene = Scene {
-            case,
-            scenario,
-            noise: 0.0,
-            method: Method::Dopri5(Dopri5Options::default()),
-            safety: safety(mode),
-        };
-        let mut sim = Self {
-            models: models.clone(),
-            scene,
-            solver: "dopri5".into(),
-            speed: 1.0,
-            ghost,
-            cars: Vec::new(),
-            periods: 0,
-            display: 0.0,
-            driver: false,
-            gains: None,
-            theta_p: None,
-            tally: Vec::new(),
-        };
-        sim.check_start(mode)?;
-        sim.rebuild()?;
-        Ok(sim)
-    }
-
-    /// Whether the round's start is in `mode`'s start set, with the dCBF model's gains (those
-    /// of its filter): the guarantee's precondition.
-    fn check_start(&self, mode: BarrierMode) -> Result<(), JsError> {
-        self.check_start_with(mode, self.class_k())
-    }
-
-    /// Whether the round's start is in `mode`'s start set with the class-K gains `p`.
-    fn check_start_with(&self, mode: BarrierMode, p: [f64; 2]) -> Result<(), JsError> {
-        let s = &self.scene.scenario;
-        self.scene
-            .case
-            .check_start(&safety(mode), &s.start.x, &s.start.u, &s.obstacles(), p)
-            .map_err(|e| {
-                js(format!(
-                    "the round's start is outside the {} mode's start set: {e}",
-                    mode.name()
-                ))
-            })
-    }
-
-    /// The class-K gains of the dCBF car: the page's choice, else the dCBF model's.
-    fn class_k(&self) -> [f64; 2] {
-        self.gains.unwrap_or(self.models.dcbf.config().gains.p)
-    }
-
-    /// New cars at the start of the current scenario (the round so far counted in the
-    /// tallies): the two models' cars, or with the driver on both cars on the driver's
-    /// commands, the neural-ODE car taking them as they are (`u̇ = y`) and the dCBF car through
-    /// the filter.
-    fn rebuild(&mut self) -> Result<(), JsError> {
-        let policy = |p: &Policy| ReferenceSpec::Policy(Box::new(p.clone()));
-        let reference = |p: &Policy| {
-            if self.driver {
-                ReferenceSpec::Driver
-            } else {
-                policy(p)
-            }
-        };
-        let mut cars = vec![
-            Car::new(
-                Controller::NeuralOde,
-                reference(&self.models.node),
-                &self.scene,
-            )?,
-            Car::new(Controller::Dcbf, reference(&self.models.dcbf), &self.scene)?,
-        ];
-        if self.ghost {
-            cars.push(Car::new(
-                Controller::Nmpc(NmpcConfig::default()),
-                ReferenceSpec::Zero,
-                &self.scene,
-            )?);
-        }
-        let dcbf = &mut cars[CAR_DCBF].sim;
-        dcbf.set_gains(self.class_k()).map_err(js)?;
-        dcbf.set_theta_p(self.theta_p).map_err(js)?;
-        self.fold_tallies();
-        self.cars = cars;
-        self.periods = 0;
-        self.display = 0.0;
-        Ok(())
-    }
-
-    /// Adds the current cars' counts to the tallies.
-    fn fold_tallies(&mut self) {
-        for (i, car) in self.cars.iter().enumerate() {
-            if self.tally.len() <= i {
-                self.tally.resize(i + 1, Tally::default());
-            }
-            self.tally[i] = tally_plus(self.tally[i], car);
-        }
-    }
-
-    /// A start drawn with `seed` by the case study's sampler inside both barrier modes' start
-    /// sets, with the dCBF model's gains `p` (so that either mode's guarantee holds from it).
-    fn sampled(case: &CaseStudy, p: [f64; 2], seed: u64) -> Result<Scenario, JsError> {
-        let cs = CaseStudy { p, ..case.clone() };
-        let sampler = StartSampler {
-            safety: safety(BarrierMode::Footprint),
-            ..StartSampler::default()
-        };
-        let disk = safety(BarrierMode::Disk);
-        let mut rng = dcbf_core::rng::SimRng::new(seed);
-        for _ in 0..MAX_START_DRAWS {
-            let Some(start) = sampler.sample(&cs, &mut rng) else {
-                break;
-            };
-            if cs
-                .check_start(&disk, &start.x, &start.u, &[start.obstacle], p)
-                .is_ok()
-            {
-                return Ok(Scenario::new(start, seed));
-            }
-        }
-        Err(js(format!("no safe start found for seed {seed}")))
-    }
-
-    /// The dCBF car.
-    fn dcbf(&self) -> &Car {
-        &self.cars[CAR_DCBF]
-    }
-
-    /// Car `car` (0 neural ODE, 1 dCBF, 2 NMPC ghost when on).
-    fn car(&self, car: f64) -> Result<&Car, JsError> {
-        Ok(&self.cars[index("car", car, self.cars.len())?])
-    }
-
-    /// Applies a live change to every car and shows the new scan.
-    fn each(
-        &mut self,
-        mut change: impl FnMut(&mut CoreSim) -> Result<(), dcbf_core::simulator::SimError>,
-    ) -> Result<(), JsError> {
-        for car in &mut self.cars {
-            change(&mut car.sim).map_err(js)?;
-            car.changed();
-        }
-        Ok(())
-    }
-
-    /// A round from the first entry of the scenario file `bytes` (what [`Self::from_scenario`]
-    /// reads, from Rust).
-    pub fn from_scenario_bytes(
-        models: &Models,
-        bytes: &[u8],
-        barrier: Option<&str>,
-    ) -> Result<Simulation, JsError> {
-        let mode = match barrier {
-            Some(name) => barrier_mode(name)?,
-            None => DEFAULT_BARRIER,
-        };
-        let scenario = parse_scenarios_with(bytes, &CaseStudy::default(), &safety(mode))
-            .map_err(js)?
-            .remove(0);
-        Self::build(models, scenario, false, mode)
-    }
-
-    /// Every car at the display time (what [`Self::cars`] hands to JavaScript).
-    pub fn read_cars(&self) -> Vec<CarReading> {
-        let t = self.display;
-        self.cars
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let s = c.sample_at(t);
-                let q = c.qp_at(t);
-                CarReading {
-                    controller: match i {
-                        CAR_NODE => "node",
-                        CAR_DCBF => "dcbf",
-                        _ => "nmpc",
-                    },
-                    pose: Pose {
-                        px: s.x[0],
-                        py: s.x[1],
-                        theta: s.x[2],
-                        v: s.x[3],
-                    },
-                    controls: Controls {
-                        delta: s.u[0],
-                        a: s.u[1],
-                    },
-                    b: c.sim.barrier_at(&s.x, s.t),
-                    min_b: c.min_b,
-                    min_b_items: c.min_b_items,
-                    qp: QpStatusReading {
-                        relaxed: q.relaxed,
-                        slack: q.slack,
-                        relaxed_samples: c.relaxed,
-                        max_slack: c.max_slack,
-                    },
-                    contacts: ContactReading {
-                        samples: c.contacts,
-                        touching: c.contact_at(t),
-                    },
-                    error: c.error.clone(),
-                }
-            })
-            .collect()
-    }
-
-    /// The dCBF car's rows at the display time (what [`Self::rows`] hands to JavaScript).
-    pub fn read_rows(&self) -> RowsReading {
-        let (car, t) = (self.dcbf(), self.display);
-        let s = car.sample_at(t);
-        let mask = car.qp_at(t).active;
-        let filter = car.sim.filter();
-        let items = &filter.rows.items;
-        let mode = self.scene.safety.barrier;
-        // For drawing only: the rows themselves are core's.
-        let (sn, c) = s.x[2].sin_cos();
-        let names = item_names(mode);
-        let n = items.len().min(28) as u32;
-        let first = items[0];
-        let (cx, cy) = first.obstacle.centre_at(t);
-        let layer = filter.feasibility.as_ref();
-        RowsReading {
-            mode: mode.name(),
-            items: items
-                .iter()
-                .enumerate()
-                .map(|(k, it)| {
-                    let [lx, ly] = it.offset;
-                    ItemReading {
-                        name: names.get(k).copied().unwrap_or("item"),
-                        x: s.x[0] + lx * c - ly * sn,
-                        y: s.x[1] + lx * sn + ly * c,
-                        b: it.b(&s.x, s.t),
-                        active: k < 32 && mask & (1 << k) != 0,
-                    }
-                })
-                .collect(),
-            item_disk: Circle {
-                cx,
-                cy: cy - first.y_offset,
-                radius: first.radius,
-            },
-            active: ActiveRows {
-                barrier: (mask & ((1 << n) - 1)).count_ones() as usize,
-                bound: ((mask >> n) & 0xf).count_ones() as usize,
-                feasibility: (mask >> (n + 4)).count_ones() as usize,
-            },
-            feasibility: FeasibilityReading {
-                law_index: layer.and_then(|l| l.law().map(|(i, _)| i)),
-                law: layer
-                    .and_then(|l| l.law().map(|(i, _)| l.config.library[i].name.to_string()))
-                    .unwrap_or_default(),
-                score: layer.and_then(|l| l.score()),
-                uncertified_periods: layer.map_or(0, |l| l.uncertified_periods),
-                rows: filter.feasibility_rows,
-            },
-        }
-    }
-
-    /// The preceding vehicle at the display time.
-    pub fn read_obstacle(&self) -> VehicleReading {
-        let o = self.cars[0].sim.obstacles()[0];
-        let (cx, cy) = o.centre_at(self.display);
-        VehicleReading {
-            cx,
-            cy,
-            length: o.length,
-            width: o.width,
-            speed: o.vx,
-        }
-    }
-
-    /// The paper's safety disk at the display time.
-    pub fn read_disk(&self) -> Circle {
-        let o = self.cars[0].sim.obstacles()[0];
-        let d = self.scene.case.disk(o);
-        let (cx, cy) = d.centre_at(self.display);
-        Circle {
-            cx,
-            cy,
-            radius: d.radius,
-        }
-    }
-
-    /// The control bounds.
-    pub fn read_bounds(&self) -> Bounds {
-        Bounds {
-            delta_max: self.scene.case.delta_max,
-            accel_max: self.scene.case.accel_max,
-        }
-    }
-
-    /// The dCBF car's QP at the display time, whole (`None` before the first sample).
-    pub fn read_qp(&self) -> Option<QpPanel> {
-        let car = self.dcbf();
-        let (t, qp) = car.qp_view_at(self.display)?;
-        Some(QpPanel {
-            t,
-            live: car.live.is_some(),
-            law: self.read_rows().feasibility.law,
-            qp: qp.clone(),
-        })
-    }
-
-    /// Each ego car's counts across the rounds since the driver was toggled.
-    pub fn read_tallies(&self) -> Vec<Tally> {
-        (0..self.cars.len())
-            .map(|i| {
-                tally_plus(
-                    self.tally.get(i).copied().unwrap_or_default(),
-                    &self.cars[i],
-                )
-            })
-            .collect()
-    }
-
-    /// The dCBF filter's gains.
-    pub fn read_gains(&self) -> GainsReading {
-        let (p, theta_p) = self.dcbf().sim.gains();
-        GainsReading {
-            p,
-            model_p: self.models.dcbf.config().gains.p,
-            theta_p,
-            theta_p_fixed: self.theta_p,
-        }
+    /// The scene behind the binding (its `read_*` methods give the readings as Rust structs).
+    pub fn scene(&self) -> &Scene {
+        &self.scene
     }
 }
 
 #[wasm_bindgen]
 impl Simulation {
     /// A round from a start drawn by the case study's sampler with `seed` (which also seeds the
-    /// LiDAR noise).
+    /// LiDAR noise), in the `"footprint"` barrier mode.
     #[wasm_bindgen(constructor)]
-    /// The barrier mode is `"footprint"`.
-    pub fn new(models: &Models, seed_value: f64) -> Result<Simulation, JsError> {
-        let s = seed(seed_value)?;
-        let gains = models.dcbf.config().gains.p;
-        let scenario = Self::sampled(&CaseStudy::default(), gains, s)?;
-        Self::build(models, scenario, false, DEFAULT_BARRIER)
+    pub fn new(models: &Models, seed: f64) -> Result<Simulation, JsError> {
+        Ok(Self {
+            scene: Scene::new(models, seed).map_err(js)?,
+        })
     }
 
     /// A round from the first entry of a scenario file (format in the README), in barrier mode
@@ -708,401 +61,271 @@ impl Simulation {
                 "scenario: expected the file's bytes (Uint8Array), its text or an object of its shape",
             ));
         };
-        Self::from_scenario_bytes(models, &bytes, barrier.as_deref())
+        Ok(Self {
+            scene: Scene::from_scenario_bytes(models, &bytes, barrier.as_deref()).map_err(js)?,
+        })
     }
 
     /// A new round from a start drawn with `seed`; noise, solver, speed and ghost are kept.
-    pub fn reset(&mut self, seed_value: f64) -> Result<(), JsError> {
-        let s = seed(seed_value)?;
-        self.scene.scenario = Self::sampled(&self.scene.case, self.class_k(), s)?;
-        self.rebuild()
+    pub fn reset(&mut self, seed: f64) -> Result<(), JsError> {
+        self.scene.reset(seed).map_err(js)
     }
 
     /// The current round again from its start (same seed).
     pub fn restart(&mut self) -> Result<(), JsError> {
-        self.rebuild()
+        self.scene.restart().map_err(js)
     }
 
-    /// Moves simulated time on by `dt_wall` seconds of wall-clock time times the speed (at
-    /// most 0.25 s of wall time per call), running the control periods that takes. Returns the
-    /// number of periods run (0 when paused at the end of the round).
+    /// Moves simulated time on by `dtWall` seconds of wall-clock time times the speed (at most
+    /// 0.25 s of wall time per call), running the control periods that takes; returns how many.
     pub fn step(&mut self, dt_wall: f64) -> Result<u32, JsError> {
-        let dt = in_range("dtWall", dt_wall, 0.0, f64::MAX)?.min(MAX_WALL_STEP) * self.speed;
-        let end = self.scene.case.periods as f64 * self.scene.case.dt;
-        self.display = (self.display + dt).min(end);
-        let mut n = 0;
-        while self.sim_time() < self.display - 1e-9 && n < MAX_PERIODS_PER_CALL {
-            for car in &mut self.cars {
-                car.period();
-            }
-            self.periods += 1;
-            n += 1;
-        }
-        self.display = self.display.min(self.sim_time());
-        Ok(n as u32)
+        self.scene.step(dt_wall).map_err(js)
     }
 
-    /// Moves the preceding vehicle so that its centre is at `(x, y)` (m) at the display time,
-    /// for every car; it keeps its speed. Inside a car's unsafe set (`b < 0`) the move is
-    /// accepted: the dCBF then answers with its relaxed QP and the page shows it.
+    /// Moves the preceding vehicle's centre to `(x, y)` (m) at the display time, for every car;
+    /// inside a car's unsafe set the move is accepted and the dCBF answers with its relaxed QP.
     #[wasm_bindgen(js_name = setObstacle)]
     pub fn set_obstacle(&mut self, x: f64, y: f64) -> Result<(), JsError> {
-        let x = in_range("x", x, -MAX_COORDINATE, MAX_COORDINATE)?;
-        let y = in_range("y", y, -MAX_COORDINATE, MAX_COORDINATE)?;
-        let t = self.display;
-        self.each(|s| s.move_obstacle(0, t, x, y))
+        self.scene.set_obstacle(x, y).map_err(js)
     }
 
     /// Sets the preceding vehicle's speed along +x, m/s in `[0, 40]`.
     #[wasm_bindgen(js_name = setObstacleSpeed)]
     pub fn set_obstacle_speed(&mut self, v: f64) -> Result<(), JsError> {
-        let v = in_range("speed", v, 0.0, MAX_OBSTACLE_SPEED)?;
-        let t = self.display;
-        self.each(|s| s.set_obstacle_speed(0, t, v))
+        self.scene.set_obstacle_speed(v).map_err(js)
     }
 
     /// Sets the LiDAR noise level `q` in `[0, 1]` (0.4 is the paper's 40 %).
     #[wasm_bindgen(js_name = setNoise)]
     pub fn set_noise(&mut self, q: f64) -> Result<(), JsError> {
-        let q = in_range("noise", q, 0.0, 1.0)?;
-        self.each(|s| s.set_noise(q))?;
-        self.scene.noise = q;
-        Ok(())
+        self.scene.set_noise(q).map_err(js)
     }
 
-    /// Chooses the solver: `"dopri5"` (adaptive Dormand–Prince 5(4)) or `"fixed"`
-    /// (`Method::SAFE_FIXED`: 4th-order Adams–Bashforth–Moulton, 20 steps per period). The
-    /// step-time record starts again.
+    /// `"dopri5"` (adaptive) or `"fixed"` (`SAFE_FIXED`); the step-time record starts again.
     #[wasm_bindgen(js_name = setSolver)]
     pub fn set_solver(&mut self, name: &str) -> Result<(), JsError> {
-        let m = method(name)?;
-        self.each(|s| s.set_method(m))?;
-        for car in &mut self.cars {
-            car.step_ms.clear();
-        }
-        self.scene.method = m;
-        self.solver = name.into();
-        Ok(())
+        self.scene.set_solver(name).map_err(js)
     }
 
-    /// Sets how much faster than wall-clock time the simulation runs, in `(0, 20]`.
+    /// How much faster than wall-clock time the simulation runs, in `(0, 20]`.
     #[wasm_bindgen(js_name = setSpeed)]
     pub fn set_speed(&mut self, factor: f64) -> Result<(), JsError> {
-        self.speed = in_range("speed", factor, f64::MIN_POSITIVE, MAX_SPEED)?;
-        Ok(())
+        self.scene.set_speed(factor).map_err(js)
     }
 
-    /// Turns the NMPC ghost on or off; the round starts again from its start (same seed) so
-    /// that all cars share it.
+    /// Turns the NMPC ghost on or off (the round restarts from its start).
     #[wasm_bindgen(js_name = setGhost)]
     pub fn set_ghost(&mut self, on: bool) -> Result<(), JsError> {
-        if on != self.ghost {
-            self.ghost = on;
-            self.rebuild()?;
-        }
-        Ok(())
+        self.scene.set_ghost(on).map_err(js)
     }
 
-    /// Chooses the dCBF car's barrier mode: `"footprint"` (its four corners outside the disk of
-    /// radius √(r² + (L/2)²), which keeps its whole rectangle off the vehicle) or `"disk"` (the
-    /// paper's: its centre outside the disk of radius r). A filter's guarantee needs a start in
-    /// its mode's set, not the state the car is in mid-round, so a change **restarts the round
-    /// from its start** (same seed, every car); choosing the current mode changes nothing. A
-    /// start outside the new mode's set (possible only from a scenario file) is an error, and
-    /// the mode stays.
+    /// `"footprint"` or `"disk"`: the dCBF car's rows; a change restarts the round from its
+    /// start (a start outside the new mode's set is an error, and the mode stays).
     #[wasm_bindgen(js_name = setBarrier)]
     pub fn set_barrier(&mut self, name: &str) -> Result<(), JsError> {
-        let mode = barrier_mode(name)?;
-        if mode != self.scene.safety.barrier {
-            self.check_start(mode)?;
-            self.scene.safety = safety(mode);
-            self.rebuild()?;
-        }
-        Ok(())
+        self.scene.set_barrier(name).map_err(js)
+    }
+
+    /// The visitor as the network for both ego cars (the neural-ODE car unfiltered, the dCBF
+    /// car through its filter), or the models again; the round restarts.
+    #[wasm_bindgen(js_name = setDriver)]
+    pub fn set_driver(&mut self, on: bool) -> Result<(), JsError> {
+        self.scene.set_driver(on).map_err(js)
+    }
+
+    /// The driver's commands from the next period on: steering rate (rad/s, `|δ̇| ≤ 10`) and
+    /// jerk (m/s³, `|ȧ| ≤ 100`); `0` lets that control return toward rest.
+    pub fn drive(&mut self, steering_rate: f64, jerk: f64) -> Result<(), JsError> {
+        self.scene.drive(steering_rate, jerk).map_err(js)
+    }
+
+    /// Fixes the dCBF filter's `ϑp` (in `[0.1, 20]`, live), or with `null` gives it back to the
+    /// model's head.
+    #[wasm_bindgen(js_name = setThetaP)]
+    pub fn set_theta_p(&mut self, value: Option<f64>) -> Result<(), JsError> {
+        self.scene.set_theta_p(value).map_err(js)
+    }
+
+    /// The dCBF filter's class-K gains `(p1, p2)`, each in `[0.1, 20]`; the round restarts.
+    #[wasm_bindgen(js_name = setGains)]
+    pub fn set_gains(&mut self, p1: f64, p2: f64) -> Result<(), JsError> {
+        self.scene.set_gains(p1, p2).map_err(js)
     }
 
     /// `"footprint"` or `"disk"`.
     #[wasm_bindgen(getter)]
     pub fn barrier(&self) -> String {
-        self.scene.safety.barrier.name().into()
-    }
-
-    /// Display time, s.
-    #[wasm_bindgen(getter)]
-    pub fn time(&self) -> f64 {
-        self.display
-    }
-
-    /// Simulated time (the end of the last period run), s: at most 0.1 s ahead of `time`.
-    #[wasm_bindgen(getter, js_name = simTime)]
-    pub fn sim_time(&self) -> f64 {
-        self.periods as f64 * self.scene.case.dt
-    }
-
-    /// Length of a round, s.
-    #[wasm_bindgen(getter)]
-    pub fn duration(&self) -> f64 {
-        self.scene.case.periods as f64 * self.scene.case.dt
-    }
-
-    /// Whether the round has run to its end.
-    #[wasm_bindgen(getter)]
-    pub fn finished(&self) -> bool {
-        self.periods >= self.scene.case.periods
-    }
-
-    /// The round's seed.
-    #[wasm_bindgen(getter)]
-    pub fn seed(&self) -> f64 {
-        self.scene.scenario.seed as f64
-    }
-
-    /// The LiDAR noise level `q`.
-    #[wasm_bindgen(getter)]
-    pub fn noise(&self) -> f64 {
-        self.scene.noise
-    }
-
-    /// `"dopri5"` or `"fixed"`.
-    #[wasm_bindgen(getter)]
-    pub fn solver(&self) -> String {
-        self.solver.clone()
-    }
-
-    /// The speed-up over wall-clock time.
-    #[wasm_bindgen(getter)]
-    pub fn speed(&self) -> f64 {
-        self.speed
-    }
-
-    /// Whether the NMPC ghost runs.
-    #[wasm_bindgen(getter)]
-    pub fn ghost(&self) -> bool {
-        self.ghost
-    }
-
-    /// Number of cars (2, or 3 with the ghost).
-    #[wasm_bindgen(getter, js_name = carCount)]
-    pub fn car_count(&self) -> usize {
-        self.cars.len()
-    }
-
-    /// Rays of each car's LiDAR.
-    #[wasm_bindgen(getter)]
-    pub fn rays(&self) -> usize {
-        self.cars[0].held.len()
-    }
-
-    /// Turns the driver on or off: with it on, the visitor is the network: both ego cars take
-    /// the commands of [`Self::drive`], the neural-ODE car as they are (`u̇ = y`, no filter) and
-    /// the dCBF car through its filter; off, the two models drive again. The round restarts from
-    /// its start and the tallies start again; choosing the current setting changes nothing.
-    #[wasm_bindgen(js_name = setDriver)]
-    pub fn set_driver(&mut self, on: bool) -> Result<(), JsError> {
-        if on != self.driver {
-            self.driver = on;
-            self.rebuild()?;
-            self.tally.clear();
-        }
-        Ok(())
+        self.scene.barrier()
     }
 
     /// Whether the visitor drives.
     #[wasm_bindgen(getter)]
     pub fn driver(&self) -> bool {
-        self.driver
+        self.scene.driver()
     }
 
-    /// The driver's commands from the next period on: steering rate `δ̇` (rad/s, in
-    /// `[−10, 10]`) and jerk `ȧ` (m/s³, in `[−100, 100]`), the same for both ego cars; `0` lets
-    /// that control return toward rest (the wheel to straight, the acceleration to coasting).
-    /// An error without the driver on.
-    pub fn drive(&mut self, steering_rate: f64, jerk: f64) -> Result<(), JsError> {
-        let c = [
-            in_range(
-                "steeringRate",
-                steering_rate,
-                -MAX_COMMAND[0],
-                MAX_COMMAND[0],
-            )?,
-            in_range("jerk", jerk, -MAX_COMMAND[1], MAX_COMMAND[1])?,
-        ];
-        if !self.driver {
-            return Err(js("drive: the driver is off (setDriver(true) first)"));
-        }
-        for car in &mut self.cars[..=CAR_DCBF] {
-            car.sim.drive(c).map_err(js)?;
-        }
-        Ok(())
+    /// Display time, s.
+    #[wasm_bindgen(getter)]
+    pub fn time(&self) -> f64 {
+        self.scene.time()
     }
 
-    /// Fixes the dCBF filter's `ϑp` at `value` (in `[0.1, 20]`), live, or with `null` gives it
-    /// back to the model's head (with the driver on, to the case study's 2). The feasibility
-    /// layer's rows use at least its floor of 2 whatever the value.
-    #[wasm_bindgen(js_name = setThetaP)]
-    pub fn set_theta_p(&mut self, value: Option<f64>) -> Result<(), JsError> {
-        let v = match value {
-            Some(v) => Some(in_range("thetaP", v, GAIN_RANGE.0, GAIN_RANGE.1)?),
-            None => None,
-        };
-        self.cars[CAR_DCBF].sim.set_theta_p(v).map_err(js)?;
-        self.theta_p = v;
-        Ok(())
+    /// Simulated time (the end of the last period run), s: at most 0.1 s ahead of `time`.
+    #[wasm_bindgen(getter, js_name = simTime)]
+    pub fn sim_time(&self) -> f64 {
+        self.scene.sim_time()
     }
 
-    /// Sets the dCBF filter's class-K gains `(p1, p2)` (each in `[0.1, 20]`). The guarantee's
-    /// start set depends on them, so the round restarts from its start (an error, and nothing
-    /// changes, when the start is outside the set with the new gains); the next rounds' starts are
-    /// drawn with them. The model's gains (`gains().modelP`) give its own back.
-    #[wasm_bindgen(js_name = setGains)]
-    pub fn set_gains(&mut self, p1: f64, p2: f64) -> Result<(), JsError> {
-        let p = [
-            in_range("p1", p1, GAIN_RANGE.0, GAIN_RANGE.1)?,
-            in_range("p2", p2, GAIN_RANGE.0, GAIN_RANGE.1)?,
-        ];
-        if p != self.class_k() {
-            self.check_start_with(self.scene.safety.barrier, p)?;
-            self.gains = Some(p);
-            self.rebuild()?;
-        }
-        Ok(())
+    /// Length of a round, s.
+    #[wasm_bindgen(getter)]
+    pub fn duration(&self) -> f64 {
+        self.scene.duration()
     }
 
-    /// Every car at the display time, as objects (`CarReading[]`): `controller` (`"node"`,
-    /// `"dcbf"`, `"nmpc"`), `pose {px, py, theta, v}`, `controls {delta, a}`, `b` against the
-    /// vehicle as it is now (m²), the round's `minB` and `minBItems`, `qp {relaxed, slack,
+    /// Whether the round has run to its end.
+    #[wasm_bindgen(getter)]
+    pub fn finished(&self) -> bool {
+        self.scene.finished()
+    }
+
+    /// The round's seed.
+    #[wasm_bindgen(getter)]
+    pub fn seed(&self) -> f64 {
+        self.scene.seed()
+    }
+
+    /// The LiDAR noise level `q`.
+    #[wasm_bindgen(getter)]
+    pub fn noise(&self) -> f64 {
+        self.scene.noise()
+    }
+
+    /// `"dopri5"` or `"fixed"`.
+    #[wasm_bindgen(getter)]
+    pub fn solver(&self) -> String {
+        self.scene.solver()
+    }
+
+    /// The speed-up over wall-clock time.
+    #[wasm_bindgen(getter)]
+    pub fn speed(&self) -> f64 {
+        self.scene.speed()
+    }
+
+    /// Whether the NMPC ghost runs.
+    #[wasm_bindgen(getter)]
+    pub fn ghost(&self) -> bool {
+        self.scene.ghost()
+    }
+
+    /// Number of cars (2, or 3 with the ghost).
+    #[wasm_bindgen(getter, js_name = carCount)]
+    pub fn car_count(&self) -> usize {
+        self.scene.car_count()
+    }
+
+    /// Rays of each car's LiDAR.
+    #[wasm_bindgen(getter)]
+    pub fn rays(&self) -> usize {
+        self.scene.rays()
+    }
+
+    /// Every car at the display time (`CarReading[]`): `controller` (`"node"`, `"dcbf"`,
+    /// `"nmpc"`), `pose {px, py, theta, v}`, `controls {delta, a}`, `b` against the vehicle as
+    /// it is now (m²), the round's `minB` and `minBItems`, `qp {relaxed, slack,
     /// relaxedSamples, maxSlack}` (at the shown sample or the answer to a live change),
     /// `contacts {samples, touching}` and `error` (why it stopped, or `null`).
     #[wasm_bindgen(unchecked_return_type = "CarReading[]")]
     pub fn cars(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_cars(), "the cars")
+        to_js(&self.scene.read_cars(), "the cars")
     }
 
     /// The dCBF car's rows at the display time (`RowsReading`): `mode`, `items` (`{name, x, y,
-    /// b, active}` in the order of their dCBF rows: the four corners or the centre), `itemDisk
-    /// {cx, cy, radius}` (15.70 m or 15.5 m), `active {barrier, bound, feasibility}` (active
-    /// rows of each kind) and `feasibility {lawIndex, law, score, uncertifiedPeriods, rows}`.
+    /// b, active}` in the order of their dCBF rows), `itemDisk {cx, cy, radius}`, `active
+    /// {barrier, bound, feasibility}` and `feasibility {lawIndex, law, score,
+    /// uncertifiedPeriods, rows}`.
     #[wasm_bindgen(unchecked_return_type = "RowsReading")]
     pub fn rows(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_rows(), "the rows")
+        to_js(&self.scene.read_rows(), "the rows")
     }
 
-    /// The preceding vehicle at the display time (`VehicleReading`: `{cx, cy, length, width,
-    /// speed}`, m and m/s).
+    /// The preceding vehicle at the display time (`{cx, cy, length, width, speed}`).
     #[wasm_bindgen(unchecked_return_type = "VehicleReading")]
     pub fn obstacle(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_obstacle(), "the vehicle")
+        to_js(&self.scene.read_obstacle(), "the vehicle")
     }
 
-    /// The paper's safety disk at the display time (`Circle`: `{cx, cy, radius}`, m): `b < 0`
-    /// inside it.
+    /// The paper's safety disk at the display time (`{cx, cy, radius}`); `b < 0` inside it.
     #[wasm_bindgen(unchecked_return_type = "Circle")]
     pub fn disk(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_disk(), "the disk")
+        to_js(&self.scene.read_disk(), "the disk")
     }
 
-    /// The control bounds (`Bounds`: `{deltaMax, accelMax}`, rad and m/s²).
+    /// The control bounds (`{deltaMax, accelMax}`, rad and m/s²).
     #[wasm_bindgen(unchecked_return_type = "Bounds")]
     pub fn bounds(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_bounds(), "the bounds")
+        to_js(&self.scene.read_bounds(), "the bounds")
     }
 
-    /// The dCBF car's QP at the display time (or its answer to a live change), whole, in the
-    /// (δ̇, ȧ) plane (`QpPanel`): `{t, live, law, y: [δ̇, ȧ], yhat: [δ̇, ȧ], rows: [{g: [g_δ̇,
-    /// g_ȧ], h, role, active, loosened}], slack}`. Each row reads `g · ŷ ≤ h`; `role` is
-    /// `{kind: "barrier", item}` (a dCBF row, an item of [`Self::rows`]), `{kind: "bound",
-    /// control, upper}` (`control` 0: δ, 1: a) or `{kind: "feasibility", index}` (a backup
-    /// law's certificate row); `loosened` is the bound a row was held to after a relaxation
-    /// (`null`: kept as posed); `slack` is the relaxation's (`null`: solved as posed). `null`
-    /// before the first sample.
+    /// The dCBF car's whole QP at the display time, or its answer to a live change
+    /// (`QpPanel`): `{t, live, law, y, yhat, rows: [{g, h, role, active, loosened}], slack}`;
+    /// each row reads `g · ŷ ≤ h`, `role` is `{kind: "barrier", item}`, `{kind: "bound",
+    /// control, upper}` or `{kind: "feasibility", index}`, `loosened` the bound a relaxed row
+    /// was held to; `null` before the first sample.
     #[wasm_bindgen(js_name = qpView, unchecked_return_type = "QpPanel | null")]
     pub fn qp_view(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_qp(), "the QP view")
+        to_js(&self.scene.read_qp(), "the QP view")
     }
 
-    /// Each ego car's counts over the rounds since the driver was last turned on or off, the
-    /// current round included (`Tally[]`: `{rounds, samples, unsafeSamples, contacts}`, recorded
-    /// 0.01 s samples; `unsafeSamples` those with `b < 0`, `contacts` those at which its
-    /// rectangle touched the vehicle's).
+    /// Each ego car's counts across the rounds since the driver was toggled (`Tally[]`:
+    /// `{rounds, samples, unsafeSamples, contacts}`).
     #[wasm_bindgen(unchecked_return_type = "Tally[]")]
     pub fn tallies(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_tallies(), "the tallies")
+        to_js(&self.scene.read_tallies(), "the tallies")
     }
 
-    /// The dCBF filter's gains (`GainsReading`: `{p: [p1, p2], modelP, thetaP (at the shown
-    /// sample), thetaPFixed (null: the model's head)}`).
+    /// The dCBF filter's gains (`{p, modelP, thetaP, thetaPFixed}`).
     #[wasm_bindgen(unchecked_return_type = "GainsReading")]
     pub fn gains(&self) -> Result<JsValue, JsError> {
-        to_js(&self.read_gains(), "the gains")
+        to_js(&self.scene.read_gains(), "the gains")
     }
 
     /// Car `car`'s LiDAR distances held over the current period, m.
     pub fn scan(&self, car: f64) -> Result<Vec<f64>, JsError> {
-        Ok(self.car(car)?.held.clone())
+        self.scene.scan(car).map_err(js)
     }
 
     /// Car `car`'s LiDAR rays from its pose at the display time: `[x_k, y_k]` of each ray's end.
     #[wasm_bindgen(js_name = rayEnds)]
     pub fn ray_ends(&self, car: f64) -> Result<Vec<f64>, JsError> {
-        let c = self.car(car)?;
-        let x = c.sample_at(self.display).x;
-        let lidar = c.sim.lidar();
-        Ok(c.held
-            .iter()
-            .enumerate()
-            .flat_map(|(k, &d)| {
-                let (ex, ey) = lidar.endpoint([x[0], x[1], x[2]], k, d);
-                [ex, ey]
-            })
-            .collect())
+        self.scene.ray_ends(car).map_err(js)
     }
 
-    /// Car `car`'s recorded samples of the last `window` seconds up to the display time, packed
-    /// as `[t, b, δ, a, slack]` per sample (b as recorded, against the scene of that time).
+    /// Car `car`'s recorded samples of the last `window` seconds, `[t, b, δ, a, slack]` each.
     pub fn history(&self, car: f64, window: f64) -> Result<Vec<f64>, JsError> {
-        let window = in_range("window", window, 0.0, f64::MAX)?;
-        let c = self.car(car)?;
-        let samples = c.sim.samples();
-        let (from, to) = (self.display - window, self.display + 1e-9);
-        let lo = samples.partition_point(|s| s.t < from);
-        let hi = samples.partition_point(|s| s.t <= to);
-        Ok(samples[lo..hi]
-            .iter()
-            .flat_map(|s| [s.t, s.b, s.u[0], s.u[1], s.slack])
-            .collect())
+        self.scene.history(car, window).map_err(js)
     }
 
-    /// Car `car`'s time per control period (LiDAR cast and integration) for the last periods
-    /// with the current solver, oldest first, ms, as measured with `performance.now()`.
+    /// Car `car`'s time per control period for the last periods with the current solver, ms.
     #[wasm_bindgen(js_name = stepTimes)]
     pub fn step_times(&self, car: f64) -> Result<Vec<f64>, JsError> {
-        Ok(self.car(car)?.step_ms.iter().copied().collect())
+        self.scene.step_times(car).map_err(js)
     }
 }
 
-/// Runs one round of `controller` (`"node"` or `"dcbf"`) with `solver` and LiDAR noise `noise`
-/// from the start drawn with `seed`, in the page's default barrier mode (`"footprint"`), and
-/// returns the time of each of its first `periods` control periods (the LiDAR cast and the
-/// integration, as [`Simulation`] times them), ms. The benchmark behind the page's step-time
-/// figure.
+/// The time of each of the first `periods` control periods of one round of `controller`
+/// (`"node"` or `"dcbf"`) with `solver` and noise `noise` from the start of `seed`, in footprint
+/// mode, ms: the benchmark behind the page's step-time figure.
 #[wasm_bindgen(js_name = timeControlPeriods)]
 pub fn time_control_periods(
     models: &Models,
     controller: &str,
     solver: &str,
     noise: f64,
-    seed_value: f64,
+    seed: f64,
     periods: f64,
 ) -> Result<Vec<f64>, JsError> {
-    time_control_periods_in(
-        models,
-        DEFAULT_BARRIER.name(),
-        controller,
-        solver,
-        noise,
-        seed_value,
-        periods,
-    )
+    scene::time_control_periods(models, controller, solver, noise, seed, periods).map_err(js)
 }
 
 /// [`time_control_periods`] in barrier mode `barrier` (`"footprint"` or `"disk"`).
@@ -1113,42 +336,9 @@ pub fn time_control_periods_in(
     controller: &str,
     solver: &str,
     noise: f64,
-    seed_value: f64,
+    seed: f64,
     periods: f64,
 ) -> Result<Vec<f64>, JsError> {
-    let mode = barrier_mode(barrier)?;
-    let periods = count("periods", periods, ROUND_PERIODS)?;
-    let (controller, policy) = match controller {
-        "node" => (Controller::NeuralOde, &models.node),
-        "dcbf" => (Controller::Dcbf, &models.dcbf),
-        other => {
-            return Err(js(format!(
-                "controller = {other:?}: must be \"node\" or \"dcbf\""
-            )))
-        }
-    };
-    let case = CaseStudy {
-        periods,
-        ..CaseStudy::default()
-    };
-    let gains = models.dcbf.config().gains.p;
-    let scene = Scene {
-        scenario: Simulation::sampled(&case, gains, seed(seed_value)?)?,
-        case,
-        noise: in_range("noise", noise, 0.0, 1.0)?,
-        method: method(solver)?,
-        safety: safety(mode),
-    };
-    let mut car = Car::new(
-        controller,
-        ReferenceSpec::Policy(Box::new(policy.clone())),
-        &scene,
-    )?;
-    for _ in 0..periods {
-        car.period();
-        if let Some(e) = &car.error {
-            return Err(js(e));
-        }
-    }
-    Ok(car.step_ms.into_iter().collect())
+    scene::time_control_periods_in(models, barrier, controller, solver, noise, seed, periods)
+        .map_err(js)
 }

@@ -23,7 +23,7 @@ fn models() -> Models {
 
 /// Each car's smallest recorded `b` of the round.
 fn min_b(sim: &Simulation) -> Vec<f64> {
-    sim.read_cars().iter().map(|c| c.min_b).collect()
+    sim.scene().read_cars().iter().map(|c| c.min_b).collect()
 }
 
 fn run_for(sim: &mut Simulation, seconds: f64) {
@@ -63,7 +63,7 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
         run_for(&mut sim, 10.0);
         assert!((sim.time() - 10.0).abs() < 1e-9);
         assert!(sim.sim_time() - sim.time() < 0.1 + 1e-9);
-        let cars = sim.read_cars();
+        let cars = sim.scene().read_cars();
         let min_b = min_b(&sim);
         assert!(min_b[CAR_DCBF] >= SAFE, "{solver}: dCBF min b {}", min_b[1]);
         assert!(min_b[CAR_NODE] < min_b[CAR_DCBF], "{solver}: {min_b:?}");
@@ -93,7 +93,11 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
             assert_eq!(v.len(), len);
             assert!(v.iter().all(|x| x.is_finite()), "{v:?}");
         }
-        let (o, d, rows) = (sim.read_obstacle(), sim.read_disk(), sim.read_rows());
+        let (o, d, rows) = (
+            sim.scene().read_obstacle(),
+            sim.scene().read_disk(),
+            sim.scene().read_rows(),
+        );
         assert!(
             [o.cx, o.cy, o.length, o.width, o.speed, d.cx, d.cy, d.radius]
                 .iter()
@@ -101,7 +105,7 @@ fn the_shipped_models_drive_both_cars_and_only_the_dcbf_stays_safe() {
         );
         assert_eq!((rows.mode, rows.items.len()), ("footprint", 4));
         let u = cars[CAR_DCBF].controls;
-        let bounds = sim.read_bounds();
+        let bounds = sim.scene().read_bounds();
         assert!(u.delta.abs() <= bounds.delta_max + 1e-9 && u.a.abs() <= bounds.accel_max + 1e-9);
         let history = sim.history(1.0, 2.0).ok().unwrap();
         assert_eq!(
@@ -123,8 +127,8 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
     assert_eq!(sim.barrier(), "footprint");
     sim.set_speed(5.0).ok().unwrap();
     run_for(&mut sim, 1.0);
-    let disk = sim.read_disk();
-    let rows = sim.read_rows();
+    let disk = sim.scene().read_disk();
+    let rows = sim.scene().read_rows();
     let item_disk = rows.item_disk;
     assert_eq!(
         (item_disk.cx, item_disk.cy),
@@ -134,7 +138,7 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
     assert!((item_disk.radius - (15.5f64 * 15.5 + 2.5 * 2.5).sqrt()).abs() < 1e-12);
     assert!((disk.radius - 15.5).abs() < 1e-12);
     // The four items are the rectangle's corners: front-left, front-right, rear-left, rear-right.
-    let (items, pose) = (&rows.items, sim.read_cars()[CAR_DCBF].pose);
+    let (items, pose) = (&rows.items, sim.scene().read_cars()[CAR_DCBF].pose);
     let names: Vec<&str> = items.iter().map(|i| i.name).collect();
     assert_eq!(
         names,
@@ -167,24 +171,24 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
     assert!(!f.law.is_empty());
 
     let start = |sim: &Simulation| {
-        let poses: Vec<_> = sim.read_cars().iter().map(|c| c.pose).collect();
-        (poses, sim.read_obstacle())
+        let poses: Vec<_> = sim.scene().read_cars().iter().map(|c| c.pose).collect();
+        (poses, sim.scene().read_obstacle())
     };
     sim.set_barrier("disk").ok().unwrap();
     assert_eq!((sim.barrier(), sim.time()), ("disk".to_string(), 0.0));
     let disk_start = start(&sim);
-    let rows = sim.read_rows();
+    let rows = sim.scene().read_rows();
     assert_eq!(
         (rows.mode, rows.items.len()),
         ("disk", 1),
         "one item: the centre"
     );
-    let (item, car) = (rows.items[0], sim.read_cars()[CAR_DCBF].clone());
+    let (item, car) = (rows.items[0], sim.scene().read_cars()[CAR_DCBF].clone());
     assert_eq!(
         (item.name, item.x, item.y),
         ("centre", car.pose.px, car.pose.py)
     );
-    let d = sim.read_disk();
+    let d = sim.scene().read_disk();
     assert_eq!(
         (rows.item_disk.cx, rows.item_disk.cy, rows.item_disk.radius),
         (d.cx, d.cy, d.radius)
@@ -222,9 +226,9 @@ fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
         let mut corner_active = 0;
         while sim.time() < 10.0 - 1e-9 {
             sim.step(0.05).ok().unwrap();
-            corner_active += usize::from(sim.read_rows().active.barrier > 0);
+            corner_active += usize::from(sim.scene().read_rows().active.barrier > 0);
         }
-        let (cars, rows) = (sim.read_cars(), sim.read_rows());
+        let (cars, rows) = (sim.scene().read_cars(), sim.scene().read_rows());
         let (node, dcbf) = (&cars[CAR_NODE], &cars[CAR_DCBF]);
         eprintln!(
             "seed {seed}, footprint: {cars:?}, feasibility {:?}, frames with an active corner row {corner_active}",
@@ -251,7 +255,7 @@ fn the_same_seed_gives_the_same_round_and_noise_changes_the_lidar() {
         sim.set_noise(noise).ok().unwrap();
         sim.set_speed(5.0).ok().unwrap();
         run_for(&mut sim, 3.0);
-        let poses: Vec<_> = sim.read_cars().iter().map(|c| c.pose).collect();
+        let poses: Vec<_> = sim.scene().read_cars().iter().map(|c| c.pose).collect();
         (poses, sim.scan(0.0).ok().unwrap())
     };
     assert_eq!(round(0.4), round(0.4));
@@ -275,11 +279,11 @@ fn an_obstacle_dropped_inside_the_unsafe_set_is_handled() {
     let mut sim = Simulation::new(&models, 3.0).ok().unwrap();
     sim.set_speed(5.0).ok().unwrap();
     run_for(&mut sim, 1.0);
-    let p = sim.read_cars()[CAR_DCBF].pose;
+    let p = sim.scene().read_cars()[CAR_DCBF].pose;
     sim.set_obstacle(p.px + 8.0, p.py).ok().unwrap();
-    let o = sim.read_obstacle();
+    let o = sim.scene().read_obstacle();
     assert!((o.cx - p.px - 8.0).abs() < 1e-9 && (o.cy - p.py).abs() < 1e-9);
-    let dcbf = sim.read_cars()[CAR_DCBF].clone();
+    let dcbf = sim.scene().read_cars()[CAR_DCBF].clone();
     assert!(dcbf.b < 0.0, "the dCBF car is inside the disk: {dcbf:?}");
     let scan = sim.scan(1.0).ok().unwrap();
     assert!(
@@ -289,11 +293,11 @@ fn an_obstacle_dropped_inside_the_unsafe_set_is_handled() {
     // The dCBF's answer to the new scene, before the next period: its status is shown at once.
     eprintln!("qp after the drop: {:?}", dcbf.qp);
     // The front corners are inside their disk, and the item readings follow the drop at once.
-    let items = sim.read_rows().items;
+    let items = sim.scene().read_rows().items;
     assert!(items[0].b < 0.0 && items[1].b < 0.0, "{items:?}");
     assert!(!dcbf.contacts.touching, "8 m ahead is not a contact yet");
     run_for(&mut sim, 2.0);
-    let dcbf = sim.read_cars()[CAR_DCBF].clone();
+    let dcbf = sim.scene().read_cars()[CAR_DCBF].clone();
     assert!(dcbf.min_b < 0.0);
     assert!(dcbf.pose.px.is_finite() && dcbf.pose.py.is_finite());
     assert!(dcbf.error.is_none());
@@ -314,7 +318,7 @@ fn the_ghost_runs_the_nmpc_expert_and_the_benchmark_times_periods() {
     assert_eq!(sim.car_count(), 3);
     sim.set_speed(5.0).ok().unwrap();
     run_for(&mut sim, 1.0);
-    let ghost = sim.read_cars()[2].clone();
+    let ghost = sim.scene().read_cars()[2].clone();
     assert!(ghost.controller == "nmpc" && ghost.min_b > 0.0, "{ghost:?}");
     sim.set_ghost(false).ok().unwrap();
     assert_eq!((sim.car_count(), sim.time()), (2, 0.0));
@@ -378,8 +382,8 @@ mod bad_input {
         let mut sim = Simulation::new(&models, 1.0).ok().unwrap();
         sim.step(0.3).ok().unwrap();
         let (cars, obstacle, scan) = (
-            sim.read_cars(),
-            sim.read_obstacle(),
+            sim.scene().read_cars(),
+            sim.scene().read_obstacle(),
             sim.scan(0.0).ok().unwrap(),
         );
         for m in [
@@ -420,8 +424,8 @@ mod bad_input {
         }
         let m = message(sim.drive(0.1, 0.0));
         assert!(m.contains("driver is off"), "{m}");
-        assert_eq!(sim.read_cars(), cars);
-        assert_eq!(sim.read_obstacle(), obstacle);
+        assert_eq!(sim.scene().read_cars(), cars);
+        assert_eq!(sim.scene().read_obstacle(), obstacle);
         assert_eq!(sim.scan(0.0).ok().unwrap(), scan);
         assert_eq!(sim.barrier(), "footprint");
         assert!(sim.step(0.1).ok().unwrap() <= 1);
@@ -447,8 +451,9 @@ mod bad_input {
                 .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
                 .unwrap()
         };
-        let poses =
-            |sim: &Simulation| -> Vec<_> { sim.read_cars().iter().map(|c| c.pose).collect() };
+        let poses = |sim: &Simulation| -> Vec<_> {
+            sim.scene().read_cars().iter().map(|c| c.pose).collect()
+        };
         let from_bytes = Simulation::from_scenario(&models, bytes(&far), None)
             .ok()
             .unwrap();
@@ -457,7 +462,10 @@ mod bad_input {
                 .ok()
                 .unwrap();
             assert_eq!(poses(&sim), poses(&from_bytes));
-            assert_eq!(sim.read_obstacle(), from_bytes.read_obstacle());
+            assert_eq!(
+                sim.scene().read_obstacle(),
+                from_bytes.scene().read_obstacle()
+            );
         }
         let m = message(Simulation::from_scenario(
             &models,
@@ -578,7 +586,7 @@ mod qp_view {
             let p = panel(&sim);
             assert!(!p.live && p.t <= sim.time() + 1e-9 && p.t > sim.time() - 0.011);
             assert_eq!((p.y.len(), p.yhat.len()), (2, 2));
-            assert_eq!(p.law, sim.read_rows().feasibility.law);
+            assert_eq!(p.law, sim.scene().read_rows().feasibility.law);
             // The footprint's four corner rows, the four bounds, then the certificate's.
             let roles: Vec<&Role> = p.rows.iter().map(|r| &r.role).collect();
             for k in 0..4 {
@@ -605,13 +613,16 @@ mod qp_view {
             let count =
                 |from: usize, to: usize| p.rows[from..to].iter().filter(|r| r.active).count();
             let n = p.rows.len();
-            let active = sim.read_rows().active;
+            let active = sim.scene().read_rows().active;
             assert_eq!(
                 [active.barrier, active.bound, active.feasibility],
                 [count(0, 4), count(4, 8), count(8, n)]
             );
             // The rows hold at ŷ, and ŷ is what the QP reading says about relaxation.
-            assert_eq!(p.slack.is_some(), sim.read_cars()[CAR_DCBF].qp.relaxed);
+            assert_eq!(
+                p.slack.is_some(),
+                sim.scene().read_cars()[CAR_DCBF].qp.relaxed
+            );
             for r in &p.rows {
                 let lhs = r.g[0] * p.yhat[0] + r.g[1] * p.yhat[1];
                 let h = r.loosened.unwrap_or(r.h);
@@ -619,13 +630,13 @@ mod qp_view {
             }
         }
         // A drop onto the dCBF car: the view is the live answer, relaxed, with its loosened rows.
-        let p = sim.read_cars()[CAR_DCBF].pose;
+        let p = sim.scene().read_cars()[CAR_DCBF].pose;
         sim.set_obstacle(p.px + 3.0, p.py + 1.0).ok().unwrap();
         let view = panel(&sim);
         assert!(view.live);
         assert_eq!(
             view.slack.unwrap_or(0.0),
-            sim.read_cars()[CAR_DCBF].qp.slack
+            sim.scene().read_cars()[CAR_DCBF].qp.slack
         );
         if let Some(s) = view.slack {
             assert!(s > 0.0 && view.rows.iter().any(|r| r.loosened.is_some()));
@@ -673,7 +684,11 @@ mod driver_and_knobs {
         sim.set_driver(true).ok().unwrap();
         assert!(sim.driver() && sim.time() == 0.0);
         let delta = |sim: &Simulation| -> Vec<f64> {
-            sim.read_cars().iter().map(|c| c.controls.delta).collect()
+            sim.scene()
+                .read_cars()
+                .iter()
+                .map(|c| c.controls.delta)
+                .collect()
         };
         let start = delta(&sim);
         // Full left for half a second: both cars get the same command.
@@ -686,7 +701,7 @@ mod driver_and_knobs {
         // wheel let go and the throttle flat out for 8 s: the unfiltered car runs into the disk, the filtered one
         // never does.
         sim.restart().ok().unwrap();
-        let p = sim.read_cars()[CAR_NODE].pose;
+        let p = sim.scene().read_cars()[CAR_NODE].pose;
         let (x, y, heading) = (p.px, p.py, p.theta);
         sim.set_obstacle_speed(0.0).ok().unwrap();
         sim.set_obstacle(x + 30.0 * heading.cos(), y + 30.0 * heading.sin())
