@@ -232,3 +232,77 @@ fn footprint_starts_from_a_file_are_checked_against_the_footprint_start_set() {
     assert!(!out.exists());
     let _ = fs::remove_dir_all(&dir);
 }
+
+/// `--starts wide`: the expert from the five start families, every episode safe at every
+/// 0.01 s sample; the manifest says so and names each episode's family, a rerun resumes, a
+/// default dataset's manifest is unchanged by the option, and a scenario file excludes it.
+#[test]
+fn wide_starts_give_a_safe_dataset_from_every_family() {
+    let dir = temp_dir("wide");
+    let d = dir.to_str().unwrap();
+    let args = [
+        "--out",
+        d,
+        "--starts",
+        "wide",
+        "--count",
+        "10",
+        "--periods",
+        "30",
+        "--seed",
+        "2",
+    ];
+    let report = generate(&args).unwrap();
+    for family in ["behind", "beside", "boundary", "ahead", "after-drag"] {
+        assert!(report.contains(&format!("  {family}: ")), "{report}");
+    }
+    let ds = load(&dir).unwrap();
+    assert_eq!(ds.manifest.config.starts.as_deref(), Some("wide"));
+    let families: Vec<&str> = ds
+        .manifest
+        .files
+        .iter()
+        .map(|f| f.family.as_deref().unwrap())
+        .collect();
+    assert_eq!(
+        families,
+        [
+            "behind",
+            "beside",
+            "boundary",
+            "ahead",
+            "after-drag",
+            "behind",
+            "beside",
+            "boundary",
+            "behind",
+            "ahead"
+        ]
+    );
+    for f in &ds.manifest.files {
+        assert!(f.min_b >= -1e-3, "{}: min b {}", f.name, f.min_b);
+    }
+    assert!(generate(&args).unwrap().contains("(10 resumed)"));
+    // The default sampler's dataset has neither field.
+    let plain = temp_dir("plain");
+    let p = plain.to_str().unwrap();
+    generate(&["--out", p, "--count", "2", "--periods", "10"]).unwrap();
+    let text = fs::read_to_string(plain.join("manifest.json")).unwrap();
+    assert!(
+        !text.contains("starts") && !text.contains("family"),
+        "{text}"
+    );
+    let e = Cli::try_parse_from([
+        "trainer",
+        "generate",
+        "--out",
+        p,
+        "--starts",
+        "wide",
+        "--scenarios",
+        "f.json",
+    ]);
+    assert!(e.is_err(), "--starts wide and --scenarios conflict");
+    let _ = fs::remove_dir_all(&dir);
+    let _ = fs::remove_dir_all(&plain);
+}

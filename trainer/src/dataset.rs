@@ -63,6 +63,9 @@ pub struct DatasetConfig {
     pub scenarios_sha256: Option<String>,
     /// The NMPC's horizon.
     pub horizon: usize,
+    /// `"wide"` for `generate --starts wide` (absent: the default sampler or a scenario file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<String>,
 }
 
 /// One episode file in the manifest.
@@ -81,6 +84,9 @@ pub struct FileEntry {
     pub overtaken: bool,
     /// NMPC steps that fell back to the shifted previous plan.
     pub fallbacks: usize,
+    /// The start family of a wide dataset's episode (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<String>,
 }
 
 /// `manifest.json`.

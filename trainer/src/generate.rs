@@ -32,6 +32,18 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// An expert episode with a sample below this `b` is a breach, m² (integration error above it).
+const UNSAFE_B: f64 = -1e-3;
+
+/// Where `generate`'s episodes start.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StartsArg {
+    /// The default sampler's box (the paper's: behind the vehicle).
+    Default,
+    /// The start families of `crate::starts::WIDE`.
+    Wide,
+}
+
 /// Arguments of `trainer generate`.
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
@@ -53,6 +65,16 @@ pub struct GenerateArgs {
     /// The NMPC's horizon in periods.
     #[arg(long, default_value_t = 20)]
     pub horizon: usize,
+    /// Where the episodes start: default (the default sampler's box, behind the vehicle) or
+    /// wide (behind 30 %, beside the vehicle 20 %, on the start set's boundary 20 %, ahead of a
+    /// faster vehicle 15 %, after a drag of the page 15 %), all inside the start set.
+    #[arg(
+        long,
+        value_enum,
+        default_value = "default",
+        conflicts_with = "scenarios"
+    )]
+    pub starts: StartsArg,
     /// disk (the paper's: the expert keeps the ego's centre out of the disk) or footprint (the
     /// car's body: starts inside the footprint's start set, the expert's disks enlarged by the
     /// ego's half-diagonal, every episode checked for contact).
@@ -167,6 +189,7 @@ fn episode(
         max_bound_violation: m.max_bound_violation,
         overtaken: m.overtaken,
         fallbacks: m.fallbacks,
+        family: None,
     };
     Ok((data, entry, check, times))
 }
@@ -247,6 +270,8 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let cfg = expert_config(args.steps, args.horizon, mode)?;
     let case = cfg.case.clone();
     let planning = footprint_case(&cfg);
+    // The family of each episode, for a wide dataset.
+    let mut families: Vec<String> = Vec::new();
     let (scenarios, seed, scenarios_sha256) = match &args.scenarios {
         Some(path) => {
             let bytes = read(path)?;
@@ -267,7 +292,14 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             )
         }
         None => (
-            sample_with(args.episodes, args.seed, &cfg.safety)?,
+            match args.starts {
+                StartsArg::Default => sample_with(args.episodes, args.seed, &cfg.safety)?,
+                StartsArg::Wide => {
+                    let drawn = crate::starts::wide(&case, &cfg.safety, args.episodes, args.seed)?;
+                    families = drawn.iter().map(|(_, f)| f.name().to_string()).collect();
+                    drawn.into_iter().map(|(s, _)| s).collect()
+                }
+            },
             Some(args.seed),
             None,
         ),
@@ -297,6 +329,7 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         seed,
         scenarios_sha256,
         horizon: args.horizon,
+        starts: (args.starts == StartsArg::Wide).then(|| "wide".to_string()),
     };
     let marker = Marker {
         config: config.clone(),
@@ -326,6 +359,7 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                     .with_context(|| format!("episode {i}"))?;
             let bytes = data.to_safetensors(cfg.lidar.rays)?;
             entry.name = episode_name(i);
+            entry.family = families.get(i).cloned();
             entry.sha256 = sha256_hex(&bytes);
             write_atomic(&args.out.join(&entry.name), &bytes)?;
             let side = Sidecar {
@@ -386,6 +420,41 @@ pub fn run(args: &GenerateArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         quantile(&times, 1.0).unwrap_or(f64::NAN) * 1e6,
         args.out.display()
     )?;
+    if manifest.config.starts.is_some() {
+        // Per family: episodes, the smallest b, overtakes.
+        let mut names: Vec<&str> = Vec::new();
+        for e in f {
+            let n = e.family.as_deref().unwrap_or("?");
+            if !names.contains(&n) {
+                names.push(n);
+            }
+        }
+        for n in names {
+            let of: Vec<&FileEntry> = f
+                .iter()
+                .filter(|e| e.family.as_deref() == Some(n))
+                .collect();
+            writeln!(
+                out,
+                "  {n}: {} episodes, min b = {:.4e}, overtakes {}/{}",
+                of.len(),
+                of.iter().map(|e| e.min_b).fold(f64::INFINITY, f64::min),
+                of.iter().filter(|e| e.overtaken).count(),
+                of.len()
+            )?;
+        }
+    }
+    // The expert's data must be safe at every 0.01 s sample (a breach beyond the integration's
+    // tolerance is not a demonstration to imitate).
+    let unsafe_episodes: Vec<usize> = (0..f.len()).filter(|&i| f[i].min_b < UNSAFE_B).collect();
+    if let Some(&i) = unsafe_episodes.first() {
+        bail!(
+            "the expert left the safe set (b < {UNSAFE_B:e} m²) in {} episode(s), first episode {i} (b = {:.4e}; written to {})",
+            unsafe_episodes.len(),
+            f[i].min_b,
+            args.out.display()
+        );
+    }
     if let Some(&i) = contacts.first() {
         bail!(
             "the footprint expert touched a vehicle in {} episode(s), first episode {i} (written to {}; see episodes/{i:04}.json)",
@@ -455,6 +524,7 @@ mod tests {
             seed: Some(2),
             scenarios_sha256: None,
             horizon: 20,
+            starts: None,
         }
     }
 
@@ -474,6 +544,7 @@ mod tests {
             max_bound_violation: 0.0,
             overtaken: true,
             fallbacks: 0,
+            family: None,
         };
         let side = Sidecar {
             entry: entry.clone(),

@@ -12,6 +12,7 @@ mod reproduce;
 mod scenarios;
 mod simulate;
 mod soak;
+mod starts;
 pub mod train;
 
 pub use audit::{AuditArgs, SolverKind};

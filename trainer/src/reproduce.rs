@@ -150,6 +150,7 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         seed: args.seed,
         scenarios: None,
         horizon: 20,
+        starts: crate::generate::StartsArg::Default,
         // Table I is the paper's: the disk, in the expert and in the dCBF's rows.
         barrier: BarrierArg::Disk,
         force: args.force,

@@ -29,6 +29,7 @@
 //! grid's (episode `i` of a cell is reproduced with `--count i+1` and the cell's filters).
 
 use crate::files::{check_output_dir, prepare_output_dir, write_atomic};
+use crate::starts::{boundary_start, draw, Draws, Family, FAMILIES};
 use crate::SafetyArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
@@ -39,7 +40,6 @@ use dcbf_core::policy::{Kind, ModelConfig, Policy};
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::rng::{SimRng, SplitMix64};
 use dcbf_core::safety::Safety;
-use dcbf_core::sampler::{Start, StartSampler};
 use dcbf_core::scenario::{Scenario, ScenarioSpec};
 use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -55,14 +55,6 @@ const QUICK_PER_CELL: usize = 2;
 const TOLERANCE: f64 = -1e-3;
 /// A control this far outside its bounds counts as a bound violation.
 const BOUND_TOLERANCE: f64 = 1e-9;
-/// Rejected draws in a row before a family is declared empty.
-const MAX_REJECTIONS: usize = 100_000;
-/// Rays in a row without a boundary before the boundary family gives up.
-const MAX_RAYS: usize = 1_000;
-/// How far a boundary ray is followed (in the units of `(px, py, θ, v)`).
-const MAX_RAY: f64 = 256.0;
-/// The bisection's final distance between the accepted and the rejected end.
-const BISECTION_TOL: f64 = 1e-6;
 /// Violating episodes listed in the markdown (all of them are in the JSON).
 const LISTED_VIOLATIONS: usize = 40;
 
@@ -105,66 +97,6 @@ pub struct SoakArgs {
     /// Write into an `--out` folder that already holds data.
     #[arg(long)]
     pub force: bool,
-}
-
-/// Where the episodes start.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum Family {
-    /// The default sampler's box: 20–45 m behind the vehicle, |py| ≤ 2 m, |θ| ≤ 0.1, 15–25 m/s.
-    Behind,
-    /// Beside the vehicle: 15 m behind to 10 m ahead of it, py 3.8–6.5 m, |θ| ≤ 0.3, 6–16 m/s.
-    Beside,
-    /// 6–25 m ahead of a faster vehicle (10–15 m/s), |py| ≤ 2 m, |θ| ≤ 0.1, 4–14 m/s.
-    Ahead,
-    /// On the boundary of the start set: a start of the others moved toward danger and bisected.
-    Boundary,
-}
-
-const FAMILIES: [Family; 4] = [
-    Family::Behind,
-    Family::Beside,
-    Family::Ahead,
-    Family::Boundary,
-];
-
-impl Family {
-    fn name(self) -> &'static str {
-        match self {
-            Self::Behind => "behind",
-            Self::Beside => "beside",
-            Self::Ahead => "ahead",
-            Self::Boundary => "boundary",
-        }
-    }
-
-    /// The family's box as a sampler making one draw per call (the boundary family draws its
-    /// bases from the other three).
-    fn sampler(self, safety: &Safety) -> StartSampler {
-        let base = StartSampler {
-            max_draws: 1,
-            safety: safety.clone(),
-            ..StartSampler::default()
-        };
-        match self {
-            Self::Behind | Self::Boundary => base,
-            Self::Beside => StartSampler {
-                gap: (-15.0, 10.0),
-                py: (3.8, 6.5),
-                theta: (-0.3, 0.3),
-                v: (6.0, 16.0),
-                v0: (8.0, 12.0),
-                ..base
-            },
-            Self::Ahead => StartSampler {
-                gap: (6.0, 25.0),
-                py: (-2.0, 2.0),
-                theta: (-0.1, 0.1),
-                v: (4.0, 14.0),
-                v0: (10.0, 15.0),
-                ..base
-            },
-        }
-    }
 }
 
 /// What produces the reference `y`.
@@ -253,12 +185,16 @@ struct Cell {
 /// The keys of the full grid that the filters keep.
 fn keys(args: &SoakArgs) -> Vec<Key> {
     let mut keys = Vec::new();
-    for (f, &family) in FAMILIES.iter().enumerate() {
+    for (f, &family) in Family::ALL.iter().enumerate() {
         for (s, &(reference, _)) in SLOTS.iter().enumerate() {
             for (v, vehicles) in [1usize, 2].into_iter().enumerate() {
                 let index = (f * SLOTS.len() + s) * 2 + v;
-                let keep = (args.families.is_empty() || args.families.contains(&family))
-                    && (args.references.is_empty() || args.references.contains(&reference))
+                let keep = (if args.families.is_empty() {
+                    FAMILIES.contains(&family)
+                } else {
+                    args.families.contains(&family)
+                }) && (args.references.is_empty()
+                    || args.references.contains(&reference))
                     && (args.vehicles.is_empty() || args.vehicles.contains(&(vehicles as u8)));
                 if keep {
                     keys.push(Key {
@@ -288,162 +224,6 @@ fn policy(seed: u64) -> anyhow::Result<Policy> {
         *s = 10.0;
     }
     Ok(Policy::random(config, seed)?)
-}
-
-/// How a family's starts were drawn.
-#[derive(Clone, Debug, Default, Serialize)]
-struct Draws {
-    /// Starts kept.
-    starts: usize,
-    /// Draws outside the start set (for the boundary family: of its bases).
-    rejected: usize,
-    /// Boundary rays redrawn: no rejected point within 256 units, or the boundary met at `v < 0`.
-    rays_redrawn: usize,
-    /// Bisection steps of the boundary family.
-    bisection_steps: usize,
-    /// Summed distance in `(px, py, θ, v)` from the boundary starts' bases to them.
-    ray_length: f64,
-    /// Largest distance between a boundary start and the rejected end of its bracket.
-    max_bracket: f64,
-    /// Two-vehicle starts that kept the second vehicle.
-    second_vehicle_added: usize,
-    /// Two-vehicle starts whose second vehicle would have left the set (they keep one).
-    second_vehicle_dropped: usize,
-}
-
-impl Draws {
-    fn add(&mut self, o: &Draws) {
-        self.starts += o.starts;
-        self.rejected += o.rejected;
-        self.rays_redrawn += o.rays_redrawn;
-        self.bisection_steps += o.bisection_steps;
-        self.ray_length += o.ray_length;
-        self.max_bracket = self.max_bracket.max(o.max_bracket);
-        self.second_vehicle_added += o.second_vehicle_added;
-        self.second_vehicle_dropped += o.second_vehicle_dropped;
-    }
-}
-
-/// One start of `family`'s box inside the start set, counting the rejected draws.
-fn draw(
-    cs: &CaseStudy,
-    sampler: &StartSampler,
-    family: Family,
-    rng: &mut SimRng,
-    rejected: &mut usize,
-) -> anyhow::Result<Start> {
-    for _ in 0..MAX_REJECTIONS {
-        match sampler.sample(cs, rng) {
-            Some(s) => return Ok(s),
-            None => *rejected += 1,
-        }
-    }
-    bail!(
-        "the {} family found no start in the start set in {MAX_REJECTIONS} draws",
-        family.name()
-    )
-}
-
-/// A start on the boundary of the start set: a base start of the behind, beside or ahead
-/// family, a seeded ray in `(px, py, θ, v)` toward danger — its position part toward the
-/// vehicle's disk (the direction to the disk's centre turned by up to ±0.3 rad, so that it
-/// crosses the disk), a small random turn of the heading, and closing faster (faster from
-/// behind, slower from ahead) — doubled out to a rejected point and bisected to within
-/// [`BISECTION_TOL`]; the accepted end is kept.
-fn boundary_start(
-    cs: &CaseStudy,
-    safety: &Safety,
-    rng: &mut SimRng,
-    draws: &mut Draws,
-) -> anyhow::Result<Start> {
-    let r = boundary_ray(cs, safety, rng, draws)?;
-    let dist = |a: &[f64; 4], b: &[f64; 4]| {
-        a.iter()
-            .zip(b)
-            .map(|(p, q)| (p - q) * (p - q))
-            .sum::<f64>()
-            .sqrt()
-    };
-    draws.ray_length += dist(&r.start.x, &r.base);
-    draws.max_bracket = draws.max_bracket.max(dist(&r.start.x, &r.outside));
-    Ok(r.start)
-}
-
-/// A boundary start with its ray: the base start it was moved from and the rejected end of the
-/// last bisection bracket.
-#[derive(Debug)]
-struct BoundaryRay {
-    start: Start,
-    base: [f64; 4],
-    outside: [f64; 4],
-}
-
-fn boundary_ray(
-    cs: &CaseStudy,
-    safety: &Safety,
-    rng: &mut SimRng,
-    draws: &mut Draws,
-) -> anyhow::Result<BoundaryRay> {
-    let bases = [Family::Behind, Family::Beside, Family::Ahead];
-    for _ in 0..MAX_RAYS {
-        let family = bases[(rng.next_u64() % 3) as usize];
-        let s = draw(
-            cs,
-            &family.sampler(safety),
-            family,
-            rng,
-            &mut draws.rejected,
-        )?;
-        let (cx, cy) = cs.disk(s.obstacle).centre_at(0.0);
-        let turn = rng.uniform(-0.3, 0.3);
-        let bearing = (cy - s.x[1]).atan2(cx - s.x[0]) + turn;
-        let closing = if s.x[0] < s.obstacle.x0 { 1.0 } else { -1.0 };
-        let mut d = [
-            bearing.cos(),
-            bearing.sin(),
-            rng.uniform(-0.01, 0.01),
-            closing * rng.uniform(0.1, 0.5),
-        ];
-        let norm = d.iter().map(|v| v * v).sum::<f64>().sqrt();
-        d.iter_mut().for_each(|v| *v /= norm);
-        let at = |l: f64| -> [f64; 4] { std::array::from_fn(|k| s.x[k] + l * d[k]) };
-        let inside = |x: &[f64; 4]| {
-            x[3] >= 0.0 && cs.check_start(safety, x, &s.u, &[s.obstacle], cs.p).is_ok()
-        };
-        let (mut lo, mut hi) = (0.0, 0.5);
-        while hi <= MAX_RAY && inside(&at(hi)) {
-            lo = hi;
-            hi *= 2.0;
-        }
-        if hi > MAX_RAY {
-            draws.rays_redrawn += 1;
-            continue;
-        }
-        while hi - lo > BISECTION_TOL {
-            let mid = 0.5 * (lo + hi);
-            if inside(&at(mid)) {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-            draws.bisection_steps += 1;
-        }
-        // A boundary met at v < 0 is the cars' domain (they drive forward), not the set's.
-        if at(hi)[3] < 0.0 {
-            draws.rays_redrawn += 1;
-            continue;
-        }
-        return Ok(BoundaryRay {
-            start: Start {
-                x: at(lo),
-                u: s.u,
-                obstacle: s.obstacle,
-            },
-            base: s.x,
-            outside: at(hi),
-        });
-    }
-    bail!("the boundary family found no boundary on {MAX_RAYS} rays in a row")
 }
 
 /// The `n` scenarios of `key` (from one stream seeded by the soak's seed and the key's index in
@@ -840,10 +620,13 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         .map(|key| scenarios(&cs, &safety, args.seed, key, per_cell))
         .collect();
     let mut starts = Vec::with_capacity(keys.len());
-    let mut draws: Vec<Draws> = FAMILIES.iter().map(|_| Draws::default()).collect();
+    let mut draws: Vec<Draws> = Family::ALL.iter().map(|_| Draws::default()).collect();
     for (key, d) in keys.iter().zip(drawn) {
         let (s, d) = d.with_context(|| format!("drawing the {} starts", key.family.name()))?;
-        let f = FAMILIES.iter().position(|&f| f == key.family).unwrap_or(0);
+        let f = Family::ALL
+            .iter()
+            .position(|&f| f == key.family)
+            .unwrap_or(0);
         draws[f].add(&d);
         starts.push(s);
     }
@@ -977,7 +760,7 @@ pub fn run(args: &SoakArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     out.write_all(md.as_bytes())?;
 
     if let Some(dir) = &args.out {
-        let rejections = FAMILIES
+        let rejections = Family::ALL
             .iter()
             .zip(&draws)
             .filter(|(_, d)| d.starts > 0)
@@ -1054,7 +837,7 @@ fn report_rejections(draws: &[Draws], args: &SoakArgs, md: &mut String) -> anyho
     )?;
     writeln!(md, "| family | starts | rejected draws | rejection rate | boundary: rays redrawn, bisection steps, mean ray length, largest bracket | second vehicle kept / dropped |")?;
     writeln!(md, "|---|---|---|---|---|---|")?;
-    for (f, d) in FAMILIES.iter().zip(draws) {
+    for (f, d) in Family::ALL.iter().zip(draws) {
         if d.starts == 0 {
             continue;
         }
@@ -1179,38 +962,6 @@ fn report_violations(v: &[Violation], md: &mut String) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn boundary_starts_are_in_the_set_within_the_tolerance_of_a_rejected_point() {
-        let cs = CaseStudy::default();
-        for safety in [
-            Safety::default(),
-            SafetyArgs {
-                barrier: crate::BarrierArg::Footprint,
-                ..SafetyArgs::default()
-            }
-            .safety(),
-        ] {
-            let mut rng = SimRng::new(5);
-            let mut draws = Draws::default();
-            for _ in 0..4 {
-                let r = boundary_ray(&cs, &safety, &mut rng, &mut draws).unwrap();
-                let s = &r.start;
-                let outside = r.outside;
-                let gap = (0..4).map(|k| (s.x[k] - outside[k]).powi(2)).sum::<f64>();
-                assert!(gap > 0.0 && gap.sqrt() <= BISECTION_TOL, "{r:?}");
-                let ok = |x: &[f64; 4]| cs.check_start(&safety, x, &s.u, &[s.obstacle], cs.p);
-                assert!(ok(&s.x).is_ok(), "{r:?}");
-                assert!(ok(&outside).is_err(), "{r:?}");
-                assert!(ok(&r.base).is_ok(), "{r:?}");
-                // Toward danger: closer to the disk's centre than the base start.
-                let (cx, cy) = cs.disk(s.obstacle).centre_at(0.0);
-                let dist = |x: &[f64; 4]| (x[0] - cx).hypot(x[1] - cy);
-                assert!(dist(&s.x) <= dist(&r.base), "{r:?}");
-            }
-            assert!(draws.bisection_steps >= 4 * 18, "{draws:?}");
-        }
-    }
 
     #[test]
     fn the_grid_has_112_cells_and_its_keys_do_not_depend_on_the_filters() {
