@@ -1419,6 +1419,27 @@ function benchmark({ controller = 'dcbf', barrier = 'footprint', solver = 'dopri
   return { controller, barrier, solver, noise, seed, periods, repeats, ...s, callMs: walls, crossOriginIsolated: self.crossOriginIsolated === true };
 }
 
+/// A fresh round of its own, stepped as `cargo run -p dcbf-web --example step_time` steps its
+/// native one (0.25 s calls at 5x until 10 s, 40 % noise, the given seed and mode): each car's
+/// smallest `b`, smallest `b_q` and contact samples, to compare with the native figures.
+function round({ barrier = 'footprint', seed = 1, seconds = 10 } = {}) {
+  const sim = new wasm.Simulation(state.models, seed);
+  try {
+    sim.setBarrier(barrier);
+    sim.setNoise(0.4);
+    sim.setSpeed(5);
+    while (sim.time < seconds - 1e-9) sim.step(0.25);
+    const cars = sim.cars();
+    return {
+      minB: cars.map((c) => c.minB),
+      minBItems: cars.map((c) => c.minBItems),
+      contacts: cars.map((c) => c.contacts.samples),
+    };
+  } finally {
+    sim.free();
+  }
+}
+
 window.dcbfDemo = Object.freeze({
   get ready() { return state.ready; },
   get errors() { return [...state.errors]; },
@@ -1473,6 +1494,7 @@ window.dcbfDemo = Object.freeze({
   },
   get fps() { return Math.max(0, state.frames.length - 1); },
   benchmark,
+  round,
 });
 
 // ---------------------------------------------------------------- start

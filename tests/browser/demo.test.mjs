@@ -575,9 +575,13 @@ test('10 s at 40 % noise, footprint: the dCBF car stays safe and never touches t
     ? JSON.parse(readFileSync(process.env.DCBF_NATIVE, 'utf8')).round_footprint
     : null;
   if (native) {
-    // Reported, not asserted: the browser's round may run a period past 10 s.
+    // The page's own round may run a period past 10 s; a fresh round stepped as the native
+    // example steps its own must give the same numbers to the last bit.
     results.run10s.native = native;
-    console.log(`10 s, footprint, native: min b ${JSON.stringify(native.minB)}, corners' min b_q ${JSON.stringify(native.minBItems)}`);
+    const browser = await hook(() => window.dcbfDemo.round({ barrier: 'footprint' }));
+    results.run10s.browserRound = browser;
+    console.log(`10 s, footprint, native: min b ${JSON.stringify(native.minB)}, corners' min b_q ${JSON.stringify(native.minBItems)}; browser ${JSON.stringify(browser.minB)}`);
+    assert.deepEqual(browser, native, 'the browser round equals the native one');
   }
   const [node, dcbf] = cars;
   assert.ok(dcbf.minB >= SAFE, `dCBF min b ${dcbf.minB}`);
@@ -734,7 +738,9 @@ test('disk mode: 10 s at 40 % noise from the same start, the paper\'s rows', asy
     : null;
   if (native) {
     results.disk10s.native = native;
-    console.log(`10 s, disk, native: min b ${JSON.stringify(native.minB)}`);
+    const browser = await hook(() => window.dcbfDemo.round({ barrier: 'disk' }));
+    console.log(`10 s, disk, native: min b ${JSON.stringify(native.minB)}; browser ${JSON.stringify(browser.minB)}`);
+    assert.deepEqual(browser, native, 'the browser round equals the native one');
   }
   assert.ok(cars[1].minB >= SAFE, `dCBF min b ${cars[1].minB}`);
   assert.equal(cars[1].qp.relaxedSamples, 0);
