@@ -862,12 +862,7 @@ function drawItems(ctx, items, [cx, cy, r]) {
       active += 1;
       const d = Math.hypot(x - cx, y - cy) || 1;
       const [ex, ey] = toScreen(cx + ((x - cx) * r) / d, cy + ((y - cy) * r) / d);
-      ctx.strokeStyle = '#f08c00';
-      ctx.lineWidth = 2;
-      ctx.beginPath();
-      ctx.moveTo(sx, sy);
-      ctx.lineTo(ex, ey);
-      ctx.stroke();
+      segment(ctx, [sx, sy], [ex, ey], '#f08c00', 2);
     }
     ctx.beginPath();
     ctx.arc(sx, sy, on ? 5 : 3, 0, 2 * Math.PI);
@@ -920,6 +915,16 @@ function vehicle(ctx, x, y, theta, length, width, colour, alpha) {
   ctx.fillStyle = 'rgba(255, 255, 255, 0.75)'; // windscreen: shows the heading
   ctx.fillRect(0.6 * s, (-width / 2 + 0.25) * s, 0.7 * s, (width - 0.5) * s);
   ctx.restore();
+}
+
+/// A straight line from `a` to `b` (screen pixels).
+function segment(ctx, a, b, colour, width) {
+  ctx.strokeStyle = colour;
+  ctx.lineWidth = width;
+  ctx.beginPath();
+  ctx.moveTo(a[0], a[1]);
+  ctx.lineTo(b[0], b[1]);
+  ctx.stroke();
 }
 
 function roundRect(ctx, x, y, w, h, r) {
@@ -1230,12 +1235,7 @@ function drawQp() {
   // y → ŷ.
   const [yx, yy] = [X(v.y[0]), Y(v.y[1])];
   const [hx, hy] = [X(v.yhat[0]), Y(v.yhat[1])];
-  ctx.strokeStyle = '#495057';
-  ctx.lineWidth = 1;
-  ctx.beginPath();
-  ctx.moveTo(yx, yy);
-  ctx.lineTo(hx, hy);
-  ctx.stroke();
+  segment(ctx, [yx, yy], [hx, hy], '#495057', 1);
   ctx.strokeStyle = COLOURS[NODE];
   ctx.lineWidth = 2;
   ctx.beginPath();

@@ -27,6 +27,11 @@ pub struct ReproduceArgs {
     /// Also copy the two trained models into DIR/dcbf and DIR/node (e.g. www/models, the page's).
     #[arg(long)]
     pub export: Option<PathBuf>,
+    /// Check the two trained models against those in DIR/dcbf and DIR/node byte for byte (e.g.
+    /// www/models: a full run must reproduce the shipped models); a difference fails the run,
+    /// naming the file and both SHA-256s.
+    #[arg(long, conflicts_with = "export")]
+    pub verify: Option<PathBuf>,
     /// The dCBF's QP in training and evaluation: the paper's (off, the default: Table I as the
     /// paper ran it), or with the feasibility layer's certificate rows (on).
     #[arg(long, value_enum, default_value = "off")]
@@ -115,6 +120,35 @@ fn export(models: &Path, to: &Path, force: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Checks that the models in `produced/{dcbf,node}` are byte for byte those in
+/// `reference/{dcbf,node}` (their `model.json` and `model.safetensors`).
+pub fn verify_models(produced: &Path, reference: &Path) -> anyhow::Result<()> {
+    let mut differ = Vec::new();
+    for kind in ["dcbf", "node"] {
+        for f in ["model.json", "model.safetensors"] {
+            let (a, b) = (produced.join(kind).join(f), reference.join(kind).join(f));
+            let (x, y) = (read(&a)?, read(&b)?);
+            if x != y {
+                differ.push(format!(
+                    "{} (sha256 {}) differs from {} (sha256 {})",
+                    a.display(),
+                    crate::dataset::sha256_hex(&x),
+                    b.display(),
+                    crate::dataset::sha256_hex(&y)
+                ));
+            }
+        }
+    }
+    if !differ.is_empty() {
+        bail!(
+            "the trained models are not those of {}: {}",
+            reference.display(),
+            differ.join("; ")
+        );
+    }
+    Ok(())
+}
+
 /// Runs `trainer reproduce`.
 pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let s = args.settings();
@@ -126,6 +160,20 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
                     "{} already holds a model; pass --force to replace it",
                     to.join(kind).display()
                 );
+            }
+        }
+    }
+    if let Some(reference) = &args.verify {
+        // Before the long run, not after it.
+        for kind in ["dcbf", "node"] {
+            for f in ["model.json", "model.safetensors"] {
+                if !reference.join(kind).join(f).is_file() {
+                    bail!(
+                        "--verify {}: no {}",
+                        reference.display(),
+                        reference.join(kind).join(f).display()
+                    );
+                }
             }
         }
     }
@@ -207,6 +255,14 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some(to) = &args.export {
         timed("export", &mut |_| export(&models, to, args.force), out)?;
     }
+    if let Some(reference) = &args.verify {
+        verify_models(&models, reference)?;
+        writeln!(
+            out,
+            "verify: both models are byte for byte those of {}",
+            reference.display()
+        )?;
+    }
     let table = String::from_utf8(read(&eval_dir.join("table.md"))?)?;
     let mut md = String::new();
     let cmd = format!(
@@ -245,4 +301,30 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.out.join("summary.md").display()
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn verify_accepts_the_same_models_and_names_a_different_file() {
+        let root = std::env::temp_dir().join(format!("dcbf-verify-{}", std::process::id()));
+        let (a, b) = (root.join("a"), root.join("b"));
+        for dir in [&a, &b] {
+            for kind in ["dcbf", "node"] {
+                std::fs::create_dir_all(dir.join(kind)).unwrap();
+                std::fs::write(dir.join(kind).join("model.json"), kind).unwrap();
+                std::fs::write(dir.join(kind).join("model.safetensors"), [1u8, 2, 3]).unwrap();
+            }
+        }
+        verify_models(&a, &b).unwrap();
+        std::fs::write(b.join("node").join("model.safetensors"), [1u8, 2, 4]).unwrap();
+        let e = verify_models(&a, &b).unwrap_err().to_string();
+        assert!(e.contains("node") && e.contains("model.safetensors") && e.contains("sha256"), "{e}");
+        assert!(!e.contains("model.json"), "{e}");
+        std::fs::remove_file(b.join("dcbf").join("model.json")).unwrap();
+        assert!(verify_models(&a, &b).is_err(), "a missing file is an error");
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }
