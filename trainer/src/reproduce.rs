@@ -321,7 +321,10 @@ mod tests {
         verify_models(&a, &b).unwrap();
         std::fs::write(b.join("node").join("model.safetensors"), [1u8, 2, 4]).unwrap();
         let e = verify_models(&a, &b).unwrap_err().to_string();
-        assert!(e.contains("node") && e.contains("model.safetensors") && e.contains("sha256"), "{e}");
+        assert!(
+            e.contains("node") && e.contains("model.safetensors") && e.contains("sha256"),
+            "{e}"
+        );
         assert!(!e.contains("model.json"), "{e}");
         std::fs::remove_file(b.join("dcbf").join("model.json")).unwrap();
         assert!(verify_models(&a, &b).is_err(), "a missing file is an error");
