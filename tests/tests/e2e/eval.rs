@@ -4,21 +4,14 @@
 use clap::Parser;
 use dcbf_trainer::episode_csv::parse_csv;
 use dcbf_trainer::eval::table_from_dir;
-use dcbf_trainer::{run, Cli};
+use dcbf_trainer::Cli;
 use std::fs;
 use std::path::PathBuf;
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dcbf-e2e-eval-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    dir
-}
+use super::common::trainer;
 
-fn trainer(args: &[&str]) -> anyhow::Result<String> {
-    let cli = Cli::try_parse_from(["trainer"].iter().chain(args)).expect("valid flags");
-    let mut out = Vec::new();
-    run(&cli, &mut out)?;
-    Ok(String::from_utf8(out).unwrap())
+fn temp_dir(name: &str) -> PathBuf {
+    super::common::temp_dir(&format!("eval-{name}"))
 }
 
 /// The minimum of the `b` column over every CSV of a run.

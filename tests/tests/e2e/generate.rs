@@ -2,21 +2,16 @@
 
 use clap::Parser;
 use dcbf_trainer::dataset::{load, sha256_hex};
-use dcbf_trainer::{run, Cli};
+use dcbf_trainer::Cli;
 use std::fs;
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dcbf-e2e-gen-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    dir
+    super::common::temp_dir(&format!("gen-{name}"))
 }
 
 fn generate(args: &[&str]) -> anyhow::Result<String> {
-    let cli = Cli::try_parse_from(["trainer", "generate"].iter().chain(args)).expect("valid flags");
-    let mut out = Vec::new();
-    run(&cli, &mut out)?;
-    Ok(String::from_utf8(out).unwrap())
+    super::common::subcommand("generate", args)
 }
 
 #[test]

@@ -4,23 +4,13 @@
 //! `trainer/tests/exit_codes.rs`), the message names the file and the entry, and nothing that
 //! existed before is changed.
 
-use clap::Parser;
-use dcbf_trainer::{run, Cli};
 use std::fs;
 use std::path::{Path, PathBuf};
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dcbf-e2e-bad-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use super::common::trainer;
 
-fn trainer(args: &[&str]) -> anyhow::Result<String> {
-    let cli = Cli::try_parse_from(["trainer"].iter().chain(args)).expect("valid flags");
-    let mut out = Vec::new();
-    run(&cli, &mut out)?;
-    Ok(String::from_utf8(out).unwrap())
+fn temp_dir(name: &str) -> PathBuf {
+    super::common::fresh_dir(&format!("bad-{name}"))
 }
 
 /// Every file under `dir` with its bytes (empty when `dir` does not exist).

@@ -4,10 +4,7 @@ use clap::Parser;
 use dcbf_trainer::{run, Cli};
 
 fn audit(args: &[&str]) -> String {
-    let cli = Cli::try_parse_from(["trainer", "audit"].iter().chain(args)).expect("valid flags");
-    let mut out = Vec::new();
-    run(&cli, &mut out).expect("audit runs");
-    String::from_utf8(out).unwrap()
+    super::common::subcommand("audit", args).expect("audit runs")
 }
 
 fn field(report: &str, name: &str) -> f64 {

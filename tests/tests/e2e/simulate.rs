@@ -6,15 +6,12 @@ use dcbf_core::prelude::CaseStudy;
 use dcbf_core::sampler::StartSampler;
 use dcbf_core::scenario::{scenarios_to_json, Scenario};
 use dcbf_trainer::episode_csv::parse_csv;
-use dcbf_trainer::{episode_path, run, Cli};
+use dcbf_trainer::{episode_path, Cli};
 use std::fs;
 use std::path::{Path, PathBuf};
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dcbf-e2e-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
+    super::common::fresh_dir(name)
 }
 
 /// A scenario file of `count` seeded starts of the default sampler.
@@ -32,10 +29,7 @@ fn scenario_file(dir: &Path, count: usize, seed: u64) -> PathBuf {
 }
 
 fn simulate(args: &[&str]) -> anyhow::Result<String> {
-    let cli = Cli::try_parse_from(["trainer", "simulate"].iter().chain(args)).expect("valid flags");
-    let mut out = Vec::new();
-    run(&cli, &mut out)?;
-    Ok(String::from_utf8(out).unwrap())
+    super::common::subcommand("simulate", args)
 }
 
 fn summary(out: &Path) -> serde_json::Value {

@@ -11,9 +11,7 @@ use std::path::{Path, PathBuf};
 
 /// A fresh path under the temporary folder (not created).
 fn temp_path(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dcbf-e2e-soak-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    dir
+    super::common::temp_dir(&format!("soak-{name}"))
 }
 
 /// Runs `trainer ARGS`: the result and what it printed (printed before any error).

@@ -2,25 +2,16 @@
 //! parity of candle and `dcbf-core` on the trained weights, exact resume, and bad input.
 
 use candle_core::{DType, Device, Tensor};
-use clap::Parser;
 use dcbf_core::policy::{ModelConfig, Policy};
 use dcbf_trainer::dataset::sha256_hex;
 use dcbf_trainer::model::policy_net::PolicyNet;
-use dcbf_trainer::{run, Cli};
 use std::fs;
 use std::path::{Path, PathBuf};
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dcbf-e2e-train-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    dir
-}
+use super::common::trainer;
 
-fn trainer(args: &[&str]) -> anyhow::Result<String> {
-    let cli = Cli::try_parse_from(["trainer"].iter().chain(args)).expect("valid flags");
-    let mut out = Vec::new();
-    run(&cli, &mut out)?;
-    Ok(String::from_utf8(out).unwrap())
+fn temp_dir(name: &str) -> PathBuf {
+    super::common::temp_dir(&format!("train-{name}"))
 }
 
 /// A dataset of 4 expert episodes of 24 periods (3 train, 1 validation).

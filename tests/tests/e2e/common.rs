@@ -1,0 +1,34 @@
+//! What the end-to-end tests share: running the command line in-process, and scratch folders.
+
+use clap::Parser;
+use dcbf_trainer::{run, Cli};
+use std::path::PathBuf;
+
+/// Runs `trainer ARGS...` in-process and returns what it printed.
+pub fn trainer(args: &[&str]) -> anyhow::Result<String> {
+    let cli = Cli::try_parse_from(["trainer"].iter().chain(args)).expect("valid flags");
+    let mut out = Vec::new();
+    run(&cli, &mut out)?;
+    Ok(String::from_utf8(out).unwrap())
+}
+
+/// Runs `trainer SUBCOMMAND ARGS...` in-process and returns what it printed.
+pub fn subcommand(name: &str, args: &[&str]) -> anyhow::Result<String> {
+    let all: Vec<&str> = std::iter::once(name).chain(args.iter().copied()).collect();
+    trainer(&all)
+}
+
+/// A scratch folder `dcbf-e2e-<name>-<pid>` in the system's temporary folder, removed first (not
+/// created).
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dcbf-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// [`temp_dir`], created empty.
+pub fn fresh_dir(name: &str) -> PathBuf {
+    let dir = temp_dir(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
