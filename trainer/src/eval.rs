@@ -22,6 +22,7 @@ use dcbf_core::integrator::Method;
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::{EgoShape, EpisodeMetrics, Sample, SetMetrics};
 use dcbf_core::nmpc::NmpcConfig;
+use dcbf_core::policy::Policy;
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::safety::Safety;
 use dcbf_core::scenario::{parse_scenarios_with, Scenario};
@@ -79,6 +80,11 @@ pub struct EvalArgs {
     /// The scenario shown in the profile and road plots (0-based index).
     #[arg(long, default_value_t = 0)]
     pub plot_scenario: usize,
+    /// The expert dataset the models were trained on: also plot the paper's Fig. 2b, both
+    /// models' controls in open loop against the expert's on its validation episode (the
+    /// last), into open_loop.{svg,png} with open_loop.json (the RMSE per control).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -682,6 +688,13 @@ pub fn run_with_notes(
             Some(m) => fixed.push((f.name.clone(), m)),
         }
     }
+    // The dataset too, when Fig. 2b is asked for.
+    let dataset = match &args.data {
+        Some(d) => {
+            Some(crate::dataset::load(d).with_context(|| format!("--data {}", d.display()))?)
+        }
+        None => None,
+    };
     // Every model is checked before anything is written.
     let mut plan: Vec<(String, Option<String>, ControllerKind, SimConfig, Source)> = Vec::new();
     let lidar = LidarConfig {
@@ -781,6 +794,32 @@ pub fn run_with_notes(
     write_atomic(&args.out.join("table.md"), table.as_bytes())?;
     plots(&args.out, &file.runs, file.count, args.plot_scenario)?;
     out.write_all(table.as_bytes())?;
+    if let Some(ds) = &dataset {
+        let load = |kind: &str| -> anyhow::Result<Policy> {
+            let dir = args.models.join(kind);
+            Policy::from_bytes(
+                &read(&dir.join("model.json"))?,
+                &read(&dir.join("model.safetensors"))?,
+            )
+            .with_context(|| format!("model {}", dir.display()))
+        };
+        let (node, dcbf) = (load("node")?, load("dcbf")?);
+        let index = ds.episodes.len() - 1;
+        let fig = crate::open_loop::figure(
+            &args.out,
+            index,
+            &ds.episodes[index],
+            &[("node", &node), ("dcbf", &dcbf)],
+            &safety,
+        )?;
+        for r in &fig.runs {
+            writeln!(
+                out,
+                "open loop, validation episode {index}, {}: RMSE δ {:.4} rad, a {:.4} m/s²",
+                r.model, r.rmse[0], r.rmse[1]
+            )?;
+        }
+    }
     writeln!(out, "-> {}", args.out.display())?;
     Ok(())
 }

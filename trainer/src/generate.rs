@@ -154,6 +154,9 @@ fn episode(
     let mut applied = Vec::with_capacity(2 * (steps + 1));
     for k in 0..=steps {
         if k < steps {
+            // The scan of period k, cast at its start (the one the expert's step sees): without
+            // this the scan held would still be period k − 1's.
+            sim.sense()?;
             let z = sim.state();
             let t = sim.time();
             let o = scenario.start.obstacle;

@@ -7,6 +7,7 @@ pub mod eval;
 pub mod files;
 mod generate;
 pub mod model;
+pub mod open_loop;
 pub mod plots;
 mod reproduce;
 mod scenarios;

@@ -248,6 +248,7 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             feasibility: args.feasibility,
         },
         plot_scenario: 0,
+        data: Some(data.clone()),
         out: eval_dir.clone(),
         force: args.force,
     };
@@ -287,7 +288,7 @@ pub fn run(args: &ReproduceArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     );
     let _ = writeln!(md, "Produced by `{cmd}`: {} expert episodes × 100 periods, both models trained {} epochs (RK4, batch 20 × 10 periods), evaluated on {} scenarios of the default sampler (seed {}) with 40 % LiDAR noise.\n", s.episodes, s.epochs, s.scenarios, args.seed + 1);
     md.push_str(&table);
-    md.push_str("\n![controls and safety](eval/profiles.png)\n\n![trajectories](eval/trajectories.png)\n\n![snapshots](eval/snapshots.png)\n\n![minimum of b](eval/min_b_histogram.png)\n\n![training, dCBF](models/dcbf/loss.png)\n\n");
+    md.push_str("\n![controls and safety](eval/profiles.png)\n\n![trajectories](eval/trajectories.png)\n\n![snapshots](eval/snapshots.png)\n\n![minimum of b](eval/min_b_histogram.png)\n\n![open loop on the validation episode (Fig. 2b)](eval/open_loop.png)\n\n![training, dCBF](models/dcbf/loss.png)\n\n");
     md.push_str("| stage | wall time |\n|---|---|\n");
     let total: f64 = stages.iter().map(|s| s.1).sum();
     for (name, t) in &stages {

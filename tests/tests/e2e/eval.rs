@@ -60,7 +60,33 @@ fn reproduce_quick_runs_the_pipeline_and_its_table_is_the_csvs() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    for plot in ["profiles", "trajectories", "snapshots", "min_b_histogram"] {
+    // Fig. 2b: both models' open-loop controls on the validation episode, against the expert's.
+    let open: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(eval.join("open_loop.json")).unwrap()).unwrap();
+    assert_eq!(open["episode"], 20, "the last of 21 episodes");
+    assert_eq!(open["t"].as_array().unwrap().len(), 100);
+    let runs = open["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    for r in runs {
+        for j in 0..2 {
+            let e = r["rmse"][j].as_f64().unwrap();
+            assert!(e.is_finite() && e >= 0.0, "{r}");
+        }
+    }
+    assert!(
+        report.contains("open loop, validation episode 20, dcbf: RMSE"),
+        "{report}"
+    );
+    assert!(fs::read_to_string(out.join("summary.md"))
+        .unwrap()
+        .contains("eval/open_loop.png"));
+    for plot in [
+        "profiles",
+        "trajectories",
+        "snapshots",
+        "min_b_histogram",
+        "open_loop",
+    ] {
         for ext in ["svg", "png"] {
             let p = eval.join(format!("{plot}.{ext}"));
             assert!(
