@@ -19,8 +19,52 @@ pub const COLUMNS: [&str; 10] = [
     "t", "px", "py", "theta", "v", "delta", "a", "obs_x", "obs_y", "b",
 ];
 
+/// The index of each of [`COLUMNS`] in [`Row::values`], by name.
+pub mod col {
+    /// `t`, s.
+    pub const T: usize = 0;
+    /// `px`, m.
+    pub const PX: usize = 1;
+    /// `py`, m.
+    pub const PY: usize = 2;
+    /// `theta`, rad.
+    pub const THETA: usize = 3;
+    /// `v`, m/s.
+    pub const V: usize = 4;
+    /// `delta`, rad.
+    pub const DELTA: usize = 5;
+    /// `a`, m/s².
+    pub const A: usize = 6;
+    /// `obs_x`, m.
+    pub const OBS_X: usize = 7;
+    /// `obs_y`, m.
+    pub const OBS_Y: usize = 8;
+    /// `b`, the paper's disk, m².
+    pub const B: usize = 9;
+}
+
 /// The column a footprint-mode CSV appends: the corners' smallest `b_q`.
 pub const B_FOOTPRINT: &str = "b_footprint";
+
+#[cfg(test)]
+#[test]
+fn the_column_indices_are_the_header_order() {
+    let named = [
+        (col::T, "t"),
+        (col::PX, "px"),
+        (col::PY, "py"),
+        (col::THETA, "theta"),
+        (col::V, "v"),
+        (col::DELTA, "delta"),
+        (col::A, "a"),
+        (col::OBS_X, "obs_x"),
+        (col::OBS_Y, "obs_y"),
+        (col::B, "b"),
+    ];
+    for (i, name) in named {
+        assert_eq!(COLUMNS[i], name);
+    }
+}
 
 /// The header line of a CSV of `barrier` mode.
 pub fn header(barrier: BarrierMode) -> String {
@@ -33,7 +77,7 @@ pub fn header(barrier: BarrierMode) -> String {
 /// One row of an episode CSV.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Row {
-    /// The ten columns of [`COLUMNS`], in that order (`values[9]` is the disk's `b`).
+    /// The ten columns of [`COLUMNS`], in that order (indexed by [`col`]).
     pub values: [f64; 10],
     /// `b_footprint`, in a footprint-mode CSV.
     pub b_footprint: Option<f64>,
@@ -187,7 +231,7 @@ mod tests {
                 for (a, b) in row.values.iter().zip(&expected.values) {
                     assert_eq!(a.to_bits(), b.to_bits());
                 }
-                assert_eq!(row.values[9], sample.b);
+                assert_eq!(row.values[col::B], sample.b);
                 match mode {
                     BarrierMode::Disk => assert_eq!(row.b_footprint, None),
                     BarrierMode::Footprint => {

@@ -7,7 +7,7 @@
 //! does not hold (time per step, QP relaxations), `metrics.json`; [`table_from_dir`] recomputes
 //! it from the folder alone, and a test checks the two agree.
 
-use crate::episode_csv::{parse_csv, Row};
+use crate::episode_csv::{col, parse_csv, Row};
 use crate::files::{prepare_output_dir, read, write_atomic};
 use crate::plots::{save, Curve, Histogram, LinePlot, RoadGrid, RoadView, Shape, Stacked};
 use crate::scenarios::sample_with;
@@ -285,7 +285,9 @@ fn mean_distance(a: &[Row], b: &[Row]) -> f64 {
     }
     a.iter()
         .zip(b)
-        .map(|(p, q)| (p.values[1] - q.values[1]).hypot(p.values[2] - q.values[2]))
+        .map(|(p, q)| {
+            (p.values[col::PX] - q.values[col::PX]).hypot(p.values[col::PY] - q.values[col::PY])
+        })
         .sum::<f64>()
         / n as f64
 }
@@ -465,19 +467,22 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
         "node" => "neural ODE",
         _ => "dCBF",
     };
-    let series = |col: usize| -> Vec<Curve> {
+    let series = |column: usize| -> Vec<Curve> {
         csvs.iter()
             .map(|(n, rows)| Curve {
                 label: label(n).into(),
-                points: rows.iter().map(|r| (r.values[0], r.values[col])).collect(),
+                points: rows
+                    .iter()
+                    .map(|r| (r.values[col::T], r.values[column]))
+                    .collect(),
             })
             .collect()
     };
-    let panel = |title: &str, y: &str, col: usize, hlines: Vec<(f64, String)>| LinePlot {
+    let panel = |title: &str, y: &str, column: usize, hlines: Vec<(f64, String)>| LinePlot {
         title: title.into(),
         x_label: "t (s)".into(),
         y_label: y.into(),
-        curves: series(col),
+        curves: series(column),
         log_y: false,
         hlines,
         y_range: None,
@@ -485,12 +490,12 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
     // b(t) is in the thousands far from the obstacle: show the part near the boundary.
     let b_min = csvs
         .iter()
-        .flat_map(|(_, rows)| rows.iter().map(|r| r.values[9]))
+        .flat_map(|(_, rows)| rows.iter().map(|r| r.values[col::B]))
         .fold(f64::INFINITY, f64::min);
     let mut b_panel = panel(
         "safety b(t), near the boundary",
         "b (m²)",
-        9,
+        col::B,
         vec![(0.0, "b = 0".into())],
     );
     b_panel.y_range = Some((b_min.min(0.0) - 5.0, 100.0));
@@ -500,7 +505,7 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
                 panel(
                     &format!("scenario {k}: steering angle"),
                     "δ (rad)",
-                    5,
+                    col::DELTA,
                     vec![
                         (case.delta_max, "bounds".into()),
                         (-case.delta_max, String::new()),
@@ -509,7 +514,7 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
                 panel(
                     "acceleration",
                     "a (m/s²)",
-                    6,
+                    col::A,
                     vec![
                         (case.accel_max, "bounds".into()),
                         (-case.accel_max, String::new()),
@@ -523,18 +528,24 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
     // Road view: the paths, the obstacle's, and the disk where the dCBF came closest.
     let obstacle_path = csvs.first().map(|(_, rows)| Curve {
         label: "preceding vehicle".into(),
-        points: rows.iter().map(|r| (r.values[7], r.values[8])).collect(),
+        points: rows
+            .iter()
+            .map(|r| (r.values[col::OBS_X], r.values[col::OBS_Y]))
+            .collect(),
     });
     let mut paths: Vec<Curve> = csvs
         .iter()
         .map(|(n, rows)| Curve {
             label: label(n).into(),
-            points: rows.iter().map(|r| (r.values[1], r.values[2])).collect(),
+            points: rows
+                .iter()
+                .map(|r| (r.values[col::PX], r.values[col::PY]))
+                .collect(),
         })
         .collect();
     let xs = || {
         csvs.iter()
-            .flat_map(|(_, rows)| rows.iter().map(|r| r.values[1]))
+            .flat_map(|(_, rows)| rows.iter().map(|r| r.values[col::PX]))
     };
     let (x0, x1) = crate::plots::range(xs(), 0.02);
     let closest = csvs
@@ -543,11 +554,17 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
         .or(csvs.first())
         .and_then(|(_, rows)| {
             rows.iter()
-                .min_by(|a, b| a.values[9].total_cmp(&b.values[9]))
+                .min_by(|a, b| a.values[col::B].total_cmp(&b.values[col::B]))
                 .copied()
         });
     let circles: Vec<(f64, f64, f64)> = closest
-        .map(|r| vec![(r.values[7], r.values[8] - case.y_offset, case.radius)])
+        .map(|r| {
+            vec![(
+                r.values[col::OBS_X],
+                r.values[col::OBS_Y] - case.y_offset,
+                case.radius,
+            )]
+        })
         .unwrap_or_default();
     paths.extend(obstacle_path);
     let lanes = vec![-2.0, 2.0, 6.0];
@@ -609,7 +626,7 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
                             },
                             points: rows[..=i]
                                 .iter()
-                                .map(|r| (r.values[1], r.values[2]))
+                                .map(|r| (r.values[col::PX], r.values[col::PY]))
                                 .collect(),
                         })
                         .collect(),
@@ -631,7 +648,7 @@ fn plots(dir: &Path, runs: &[RunRecord], count: usize, k: usize) -> anyhow::Resu
                 .iter()
                 .map(|rows| {
                     rows.iter()
-                        .map(|x| x.values[9])
+                        .map(|x| x.values[col::B])
                         .fold(f64::INFINITY, f64::min)
                 })
                 .collect();
