@@ -338,7 +338,7 @@ function sendCommand() {
 function driveKey(e, down) {
   if (!state.ready || !state.sim.driver) return false;
   const key = DRIVE_KEYS[e.code];
-  if (!key || e.target.closest?.('input[type="number"], select, textarea')) return false;
+  if (!key || e.target.closest?.('input[type="number"], input[type="range"], select, textarea')) return false;
   e.preventDefault();
   if (down) state.keys.add(key);
   else state.keys.delete(key);

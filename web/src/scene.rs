@@ -486,7 +486,9 @@ impl Scene {
         Ok(())
     }
 
-    /// A round from the first entry of the scenario file `bytes` (the file's bytes).
+    /// A round from the first entry of the scenario file `bytes` (format in the README), in
+    /// barrier mode `barrier` (`"footprint"` when `None`); its start is checked by core against
+    /// that mode's start set (an error says which condition fails).
     pub fn from_scenario_bytes(
         models: &Models,
         bytes: &[u8],
@@ -670,8 +672,7 @@ impl Scene {
 
 impl Scene {
     /// A round from a start drawn by the case study's sampler with `seed` (which also seeds the
-    /// LiDAR noise).
-    /// The barrier mode is `"footprint"`.
+    /// LiDAR noise), in the `"footprint"` barrier mode.
     pub fn new(models: &Models, seed_value: f64) -> Result<Scene, SceneError> {
         let s = seed(seed_value)?;
         let gains = models.dcbf.config().gains.p;
