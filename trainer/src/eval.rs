@@ -103,31 +103,27 @@ pub struct FixedSolver {
 }
 
 impl FixedSolver {
-    /// Parses `safe`, `fixed_adams`, `none` or `<rk4|rk38|abm|euler>x<N>`.
+    /// Parses `safe`, `fixed_adams`, `none` or `<rk4|rk38|abm|euler>x<N>` (core's
+    /// [`Method::parse`]; dopri5 is the table's adaptive row, not a fixed one).
     pub fn parse(s: &str) -> Result<Self, String> {
         let method = match s {
             "none" => None,
             "safe" => Some(Method::SAFE_FIXED),
             "fixed_adams" => Some(Method::Rk38 { substeps: 1 }),
-            _ => {
-                let bad = || {
+            "dopri5" => {
+                return Err(format!(
+                    "{s:?}: dopri5 is the adaptive row every table has; expected safe, fixed_adams, none or <rk4|rk38|abm|euler>x<steps>"
+                ))
+            }
+            _ => Some(Method::parse(s).map_err(|e| {
+                if e.contains("at least one step") {
+                    e
+                } else {
                     format!(
                         "{s:?}: expected safe, fixed_adams, none or <rk4|rk38|abm|euler>x<steps> (e.g. rk4x1)"
                     )
-                };
-                let (kind, n) = s.split_once('x').ok_or_else(bad)?;
-                let n: usize = n.parse().map_err(|_| bad())?;
-                if n == 0 {
-                    return Err(format!("{s:?}: at least one step per period"));
                 }
-                Some(match kind {
-                    "rk4" => Method::Rk4 { substeps: n },
-                    "rk38" => Method::Rk38 { substeps: n },
-                    "abm" => Method::AdamsBashforthMoulton { substeps: n },
-                    "euler" => Method::Euler { substeps: n },
-                    _ => return Err(bad()),
-                })
-            }
+            })?),
         };
         Ok(Self {
             name: s.to_string(),

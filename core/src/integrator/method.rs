@@ -71,6 +71,39 @@ impl Method {
     /// period.
     pub const SAFE_FIXED: Method = Method::AdamsBashforthMoulton { substeps: 20 };
 
+    /// The method a name gives: `dopri5` (default options) or `<rk4|rk38|abm|euler>x<N>`, `N ≥ 1`
+    /// steps per call (`abmx20` is [`Method::SAFE_FIXED`]); the error says what was expected.
+    pub fn parse(name: &str) -> Result<Method, String> {
+        if name == "dopri5" {
+            return Ok(Method::Dopri5(Dopri5Options::default()));
+        }
+        let bad =
+            || format!("{name:?}: expected dopri5 or <rk4|rk38|abm|euler>x<steps> (e.g. rk4x1)");
+        let (kind, n) = name.split_once('x').ok_or_else(bad)?;
+        let substeps: usize = n.parse().map_err(|_| bad())?;
+        if substeps == 0 {
+            return Err(format!("{name:?}: at least one step per call"));
+        }
+        match kind {
+            "rk4" => Ok(Method::Rk4 { substeps }),
+            "rk38" => Ok(Method::Rk38 { substeps }),
+            "abm" => Ok(Method::AdamsBashforthMoulton { substeps }),
+            "euler" => Ok(Method::Euler { substeps }),
+            _ => Err(bad()),
+        }
+    }
+
+    /// Its name, as [`Self::parse`] reads it (`dopri5`, whatever its options, or `rk4x10`, ...).
+    pub fn name(&self) -> String {
+        match self {
+            Self::Dopri5(_) => "dopri5".into(),
+            Self::Rk4 { substeps } => format!("rk4x{substeps}"),
+            Self::Rk38 { substeps } => format!("rk38x{substeps}"),
+            Self::Euler { substeps } => format!("eulerx{substeps}"),
+            Self::AdamsBashforthMoulton { substeps } => format!("abmx{substeps}"),
+        }
+    }
+
     /// Checks the options of the method.
     pub fn validate(&self) -> Result<(), IntegrateError> {
         match self {
@@ -86,5 +119,39 @@ impl Method {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_back_to_their_methods() {
+        for m in [
+            Method::Dopri5(Dopri5Options::default()),
+            Method::Rk4 { substeps: 1 },
+            Method::Rk38 { substeps: 3 },
+            Method::Euler { substeps: 100 },
+            Method::SAFE_FIXED,
+        ] {
+            assert_eq!(Method::parse(&m.name()), Ok(m));
+        }
+        assert_eq!(Method::SAFE_FIXED.name(), "abmx20");
+        for bad in [
+            "",
+            "rk4",
+            "rk4x0",
+            "rk4x-1",
+            "x3",
+            "midpointx2",
+            "rk4x1.5",
+            "Dopri5",
+        ] {
+            assert!(Method::parse(bad).is_err(), "{bad}");
+        }
+        assert!(Method::parse("rk4x0")
+            .unwrap_err()
+            .contains("at least one step"));
     }
 }
