@@ -87,7 +87,7 @@ pub struct GenerateArgs {
 
 /// What a footprint-mode episode is checked for.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-struct FootprintCheck {
+pub(crate) struct FootprintCheck {
     /// Whether the ego's and a vehicle's true rectangles overlapped at any 0.01 s sample.
     contact: bool,
     /// The smallest `b` of the expert's enlarged disks over every sample, m²: `≥ 0` puts every
@@ -141,7 +141,7 @@ fn planning_b(
 
 /// Runs one expert episode: `steps + 1` periods so that the last row has its next control.
 /// With `footprint` (the case the expert plans with), the episode's footprint check too.
-fn episode(
+pub(crate) fn episode(
     cfg: &SimConfig,
     scenario: &Scenario,
     steps: usize,
@@ -223,7 +223,11 @@ fn start_set(mode: BarrierMode) -> Safety {
 
 /// The set-up `trainer generate` runs the expert in, for episodes of `steps` periods, in
 /// barrier mode `mode` (footprint: the expert's disks enlarged by the ego's half-diagonal).
-fn expert_config(steps: usize, horizon: usize, mode: BarrierMode) -> anyhow::Result<SimConfig> {
+pub(crate) fn expert_config(
+    steps: usize,
+    horizon: usize,
+    mode: BarrierMode,
+) -> anyhow::Result<SimConfig> {
     let case = CaseStudy {
         periods: steps + 1,
         ..CaseStudy::default()

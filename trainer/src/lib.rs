@@ -1,6 +1,7 @@
 //! The dcbf command line, as a library so that end-to-end tests can drive it in-process.
 
 mod audit;
+pub mod dagger;
 pub mod dataset;
 pub mod episode_csv;
 pub mod eval;
@@ -132,6 +133,10 @@ pub enum Command {
     /// The whole pipeline in one command: generate → train both models → eval → (optionally)
     /// export the models for the page; `--quick` for a few-minute version.
     Reproduce(ReproduceArgs),
+    /// DAgger: roll the model out in closed loop from wide starts, label the states it visited
+    /// with the NMPC expert, aggregate, retrain (warm-started); each round evaluated on a fixed
+    /// set of wide starts next to the expert (history.json); resumable, deterministic.
+    Dagger(dagger::DaggerArgs),
     /// Print a completion script for a shell (bash, zsh, fish, powershell, elvish) to stdout:
     /// `trainer completions bash > ~/.local/share/bash-completion/completions/trainer`.
     Completions(CompletionsArgs),
@@ -156,6 +161,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Train(args) => train::run(args, out),
         Command::Eval(args) => eval::run(args, out),
         Command::Reproduce(args) => reproduce::run(args, out),
+        Command::Dagger(args) => dagger::run(args, out),
         Command::Completions(args) => {
             use clap::CommandFactory;
             let mut cmd = Cli::command();

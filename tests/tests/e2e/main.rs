@@ -5,6 +5,7 @@
 mod bad_input;
 mod cli;
 mod common;
+mod dagger;
 mod eval;
 mod generate;
 mod simulate;

@@ -1,0 +1,133 @@
+//! `trainer dagger` end to end on a tiny dataset: a round adds the expert's labels of the states
+//! the model visited, keeps the base's validation episode last, retrains, records the round next
+//! to the expert; a rerun resumes; the same seed gives the same model; bad flags are refused.
+
+use super::common::{temp_dir, trainer};
+use dcbf_trainer::dataset::load;
+use std::fs;
+
+#[test]
+fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
+    let root = temp_dir("dagger");
+    let (data, model) = (root.join("data"), root.join("model"));
+    let (d, m) = (data.to_str().unwrap(), model.to_str().unwrap());
+    trainer(&[
+        "generate",
+        "--out",
+        d,
+        "--count",
+        "4",
+        "--periods",
+        "24",
+        "--seed",
+        "3",
+    ])
+    .unwrap();
+    trainer(&[
+        "train",
+        "--data",
+        d,
+        "--model",
+        "dcbf",
+        "--out",
+        m,
+        "--epochs",
+        "1",
+        "--seq",
+        "5",
+        "--batch",
+        "4",
+        "--max-batches",
+        "2",
+    ])
+    .unwrap();
+    let run = |out: &str| {
+        trainer(&[
+            "dagger",
+            "--data",
+            d,
+            "--init",
+            m,
+            "--out",
+            out,
+            "--rounds",
+            "1",
+            "--count",
+            "2",
+            "--label-every",
+            "12",
+            "--epochs",
+            "1",
+            "--batch",
+            "4",
+            "--seq",
+            "5",
+            "--validation",
+            "2",
+            "--seed",
+            "5",
+        ])
+    };
+    let a = root.join("a");
+    let report = run(a.to_str().unwrap()).unwrap();
+    assert!(report.contains("| 1 |"), "{report}");
+    let h: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(a.join("history.json")).unwrap()).unwrap();
+    let rounds = h["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2);
+    let labelled = rounds[1]["labelled"].as_u64().unwrap() as usize;
+    assert!(labelled >= 1, "{h}");
+    assert_eq!(
+        rounds[1]["episodes"].as_u64().unwrap() as usize,
+        4 + labelled
+    );
+    assert_eq!(
+        rounds[0]["nmpc_conser"], rounds[1]["nmpc_conser"],
+        "one evaluation set"
+    );
+    // Per family: the model's Conser. and the expert's on the same starts.
+    let fam = rounds[1]["families"].as_array().unwrap();
+    assert!(
+        !fam.is_empty() && fam.iter().all(|f| f[0].is_string() && f[1][0].is_f64()),
+        "{h}"
+    );
+    // The aggregate: the base's training episodes, the labels, the base's validation episode last.
+    let base = load(&data).unwrap();
+    let agg = load(&a.join("round-1/data")).unwrap();
+    assert_eq!(agg.episodes.len(), 4 + labelled);
+    let (bf, af) = (&base.manifest.files, &agg.manifest.files);
+    assert_eq!(af.last().unwrap().sha256, bf.last().unwrap().sha256);
+    assert_eq!(af[0].sha256, bf[0].sha256);
+    assert!(af[3..3 + labelled]
+        .iter()
+        .all(|f| f.family.as_deref() == Some("dagger-1")));
+    assert!(af.iter().all(|f| f.min_b >= -1e-3));
+    // Resumed, not redone; the same seed in another folder gives the same model.
+    assert!(run(a.to_str().unwrap())
+        .unwrap()
+        .contains("round 1: done earlier, kept"));
+    let b = root.join("b");
+    run(b.to_str().unwrap()).unwrap();
+    assert_eq!(
+        fs::read(a.join("round-1/model/model.safetensors")).unwrap(),
+        fs::read(b.join("round-1/model/model.safetensors")).unwrap()
+    );
+    for (flag, value) in [("--rounds", "0"), ("--noise", "2"), ("--label-every", "0")] {
+        let c = root.join("c");
+        let e = trainer(&[
+            "dagger",
+            "--data",
+            d,
+            "--init",
+            m,
+            "--out",
+            c.to_str().unwrap(),
+            flag,
+            value,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(&flag[2..]), "{flag}: {e}");
+    }
+    let _ = fs::remove_dir_all(&root);
+}

@@ -1,0 +1,515 @@
+//! `trainer dagger`: imitation beyond the expert's own states (Ross, Gordon & Bagnell, *A
+//! Reduction of Imitation Learning and Structured Prediction to No-Regret Online Learning*,
+//! AISTATS 2011). Each round rolls the current model out in closed loop (with LiDAR noise) from
+//! wide starts, asks the expert what to do from the states the model visited (an expert episode
+//! from each), adds those episodes to the data, and trains the model further on the aggregate
+//! (warm-started from the current one). Every round's model is evaluated on one fixed set of
+//! wide starts, next to the expert on the same starts: `history.json`.
+//!
+//! Layout of `--out`: `round-R/data` (the aggregated dataset: the base's training episodes, the
+//! rounds' labelled ones, the base's validation episode last), `round-R/model`, `history.json`.
+//! A finished round is not run again: an interrupted run resumes at the first unfinished round.
+
+use crate::dataset::{episode_name, load, sha256_hex, Dataset, DatasetConfig, FileEntry, Manifest};
+use crate::files::{check_output_dir, read, write_atomic};
+use crate::generate::{episode, expert_config};
+use crate::starts::wide;
+use crate::train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
+use crate::{BarrierArg, FeasibilityArg};
+use anyhow::{bail, Context};
+use clap::Args;
+use dcbf_core::barrier::Barrier;
+use dcbf_core::hocbf::BarrierMode;
+use dcbf_core::integrator::{Dopri5Options, Method};
+use dcbf_core::lidar::LidarConfig;
+use dcbf_core::metrics::EpisodeMetrics;
+use dcbf_core::nmpc::NmpcConfig;
+use dcbf_core::policy::{Kind, Policy};
+use dcbf_core::prelude::CaseStudy;
+use dcbf_core::rng::SplitMix64;
+use dcbf_core::safety::Safety;
+use dcbf_core::sampler::Start;
+use dcbf_core::scenario::Scenario;
+use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `trainer dagger`.
+#[derive(Clone, Debug, Args)]
+pub struct DaggerArgs {
+    /// The expert dataset the model was trained on (`trainer generate`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The trained model to start from (its model.json says node or dcbf).
+    #[arg(long)]
+    pub init: PathBuf,
+    /// Output folder: round-R/{data,model} and history.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Rounds of roll out, label, aggregate, retrain.
+    #[arg(long, default_value_t = 2)]
+    pub rounds: usize,
+    /// Closed-loop roll-outs of the current model per round (wide starts).
+    #[arg(long, default_value_t = 20)]
+    pub count: usize,
+    /// A visited state every this many periods of a roll-out is labelled by the expert.
+    #[arg(long, default_value_t = 10)]
+    pub label_every: usize,
+    /// Training epochs per round (warm-started from the previous round's model).
+    #[arg(long, default_value_t = 5)]
+    pub epochs: usize,
+    /// Sequences per training batch (as `train --batch`).
+    #[arg(long, default_value_t = 20)]
+    pub batch: usize,
+    /// Periods per training sequence (as `train --seq`).
+    #[arg(long, default_value_t = 10)]
+    pub seq: usize,
+    /// LiDAR noise level of the roll-outs and of the evaluation, in [0, 1].
+    #[arg(long, default_value_t = 0.4)]
+    pub noise: f64,
+    /// Wide starts of the fixed evaluation set.
+    #[arg(long, default_value_t = 20)]
+    pub validation: usize,
+    /// Seed of the roll-outs' starts, the evaluation set and the training.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Start over in an `--out` folder that holds other data (a run's own folder resumes).
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// One round's closed-loop figures on the evaluation set.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RoundRecord {
+    /// 0: the initial model.
+    pub round: usize,
+    /// Episodes in the data the round's model was trained on.
+    pub episodes: usize,
+    /// Labelled episodes this round added (0 for round 0).
+    pub labelled: usize,
+    /// Visited states the expert could not start from (inside the disk) or left unsafe.
+    pub dropped: usize,
+    /// The model's Conser. (mean of the per-episode minimum of `b`) and its std, m².
+    pub conser: [f64; 2],
+    /// The model's Safety (the smallest `b`), m².
+    pub safety: f64,
+    /// Episodes whose rectangles touched.
+    pub collisions: usize,
+    /// Completed overtakes.
+    pub overtakes: usize,
+    /// The expert's Conser. on the same starts, m².
+    pub nmpc_conser: [f64; 2],
+    /// Per start family of the evaluation set: `(family, the model's Conser., the expert's)`,
+    /// m² (the ahead and after-drag starts, with their large `b`, dominate the overall mean).
+    #[serde(default)]
+    pub families: Vec<FamilyConser>,
+}
+
+/// A family's Conser. (mean, std): the model's and the expert's.
+pub type FamilyConser = (String, [f64; 2], [f64; 2]);
+
+/// Conser. (mean, std), Safety, collisions, overtakes.
+type Figures = ([f64; 2], f64, usize, usize);
+
+/// `history.json`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct History {
+    /// The settings that made it (a resumed run must match them).
+    pub settings: String,
+    /// Round by round.
+    pub rounds: Vec<RoundRecord>,
+}
+
+/// An expert episode's file and its manifest entry.
+type Labelled = (Vec<u8>, FileEntry);
+
+fn mix(a: u64, b: u64) -> u64 {
+    SplitMix64::new(a ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
+}
+
+/// The closed loop of `policy` (or the expert) on `scenarios`, noise `noise`: each episode's
+/// metrics and, every `every` periods, the state, controls, time and vehicle it visited.
+fn roll_out(
+    cs: &CaseStudy,
+    controller: Controller,
+    policy: Option<&Policy>,
+    scenarios: &[Scenario],
+    noise: f64,
+    every: usize,
+) -> anyhow::Result<Vec<(EpisodeMetrics, Vec<Start>)>> {
+    let cfg = SimConfig {
+        case: cs.clone(),
+        lidar: LidarConfig {
+            noise,
+            ..LidarConfig::default()
+        },
+        method: Method::Dopri5(Dopri5Options::default()),
+        controller,
+        safety: Safety {
+            barrier: BarrierMode::Disk,
+            feasibility: None,
+        },
+    };
+    scenarios
+        .par_iter()
+        .map(|s| {
+            let reference = match policy {
+                Some(p) => ReferenceSpec::Policy(Box::new(p.clone())),
+                None => ReferenceSpec::Zero,
+            };
+            let mut sim = Simulation::new(cfg.clone(), s, reference)?;
+            let o = s.start.obstacle;
+            let mut visited = Vec::new();
+            while !sim.done() {
+                if every > 0 && sim.period() % every == 0 {
+                    let z = sim.state();
+                    let (ox, oy) = o.centre_at(sim.time());
+                    visited.push(Start {
+                        x: [z[0], z[1], z[2], z[3]],
+                        u: [z[4], z[5]],
+                        obstacle: cs.obstacle(ox, oy, o.vx),
+                    });
+                }
+                sim.step()?;
+            }
+            Ok((sim.metrics(&[]), visited))
+        })
+        .collect()
+}
+
+/// Conser. (mean, std), Safety, collisions and overtakes of a set of episodes.
+fn figures(m: &[EpisodeMetrics]) -> Figures {
+    let n = m.len().max(1) as f64;
+    let mean = m.iter().map(|e| e.min_b).sum::<f64>() / n;
+    let var = m.iter().map(|e| (e.min_b - mean).powi(2)).sum::<f64>() / n;
+    (
+        [mean, var.sqrt()],
+        m.iter().map(|e| e.min_b).fold(f64::INFINITY, f64::min),
+        m.iter().filter(|e| e.collided).count(),
+        m.iter().filter(|e| e.overtaken).count(),
+    )
+}
+
+fn load_policy(dir: &Path) -> anyhow::Result<Policy> {
+    Policy::from_bytes(
+        &read(&dir.join("model.json"))?,
+        &read(&dir.join("model.safetensors"))?,
+    )
+    .with_context(|| format!("model {}", dir.display()))
+}
+
+/// Writes `dir` as a dataset: `base` (its files copied, the last one — the validation episode —
+/// kept last) with `extra` inserted before it.
+fn write_dataset(
+    dir: &Path,
+    base_dir: &Path,
+    base: &Dataset,
+    extra: &[Labelled],
+) -> anyhow::Result<()> {
+    let n = base.manifest.files.len();
+    let mut files = Vec::with_capacity(n + extra.len());
+    let mut put = |bytes: &[u8], entry: &FileEntry| -> anyhow::Result<()> {
+        let name = episode_name(files.len());
+        write_atomic(&dir.join(&name), bytes)?;
+        files.push(FileEntry {
+            name,
+            sha256: sha256_hex(bytes),
+            ..entry.clone()
+        });
+        Ok(())
+    };
+    for e in &base.manifest.files[..n - 1] {
+        put(&read(&base_dir.join(&e.name))?, e)?;
+    }
+    for (bytes, e) in extra {
+        put(bytes, e)?;
+    }
+    let last = &base.manifest.files[n - 1];
+    put(&read(&base_dir.join(&last.name))?, last)?;
+    let config = DatasetConfig {
+        episodes: files.len(),
+        ..base.manifest.config.clone()
+    };
+    write_atomic(
+        &dir.join("manifest.json"),
+        serde_json::to_string_pretty(&Manifest { config, files })?.as_bytes(),
+    )
+}
+
+/// Runs `trainer dagger`.
+pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    if args.rounds == 0 || args.count == 0 || args.label_every == 0 || args.epochs == 0 {
+        bail!("--rounds, --count, --label-every and --epochs must be at least 1");
+    }
+    if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
+        bail!("--noise must be in [0, 1], got {}", args.noise);
+    }
+    if args.validation == 0 {
+        bail!("--validation must be at least 1");
+    }
+    let base = load(&args.data).with_context(|| format!("--data {}", args.data.display()))?;
+    if base.manifest.files.len() < 2 {
+        bail!(
+            "--data {}: needs at least 2 episodes (one is the validation's)",
+            args.data.display()
+        );
+    }
+    let init = load_policy(&args.init)?;
+    let kind = init.config().kind;
+    let steps = base.manifest.config.steps;
+    let settings = format!(
+        "data {} init {} rounds {} count {} label-every {} epochs {} batch {} seq {} noise {} validation {} seed {}",
+        args.data.display(),
+        args.init.display(),
+        args.rounds,
+        args.count,
+        args.label_every,
+        args.epochs,
+        args.batch,
+        args.seq,
+        args.noise,
+        args.validation,
+        args.seed
+    );
+    let history_path = args.out.join("history.json");
+    let mut history: History = match std::fs::read(&history_path) {
+        Ok(b) => {
+            let h: History = serde_json::from_slice(&b)
+                .with_context(|| format!("{}: not a dagger history", history_path.display()))?;
+            if h.settings != settings && !args.force {
+                bail!(
+                    "{} holds a run with other settings; pass --force to start over",
+                    args.out.display()
+                );
+            }
+            if h.settings == settings {
+                h
+            } else {
+                History::default()
+            }
+        }
+        Err(_) => {
+            check_output_dir(&args.out, args.force)?;
+            History::default()
+        }
+    };
+    history.settings = settings;
+    std::fs::create_dir_all(&args.out)?;
+    let cs = CaseStudy {
+        periods: steps,
+        ..CaseStudy::default()
+    };
+    let safety = Safety::default();
+    let controller = match kind {
+        Kind::Node => Controller::NeuralOde,
+        Kind::Dcbf => Controller::Dcbf,
+    };
+    let drawn = wide(&cs, &safety, args.validation, mix(args.seed, 0xE7A1))?;
+    let families: Vec<&'static str> = drawn.iter().map(|(_, f)| f.name()).collect();
+    let validation: Vec<Scenario> = drawn.into_iter().map(|(s, _)| s).collect();
+    let nmpc: Vec<EpisodeMetrics> = roll_out(
+        &cs,
+        Controller::Nmpc(NmpcConfig::default()),
+        None,
+        &validation,
+        0.0,
+        0,
+    )?
+    .into_iter()
+    .map(|r| r.0)
+    .collect();
+    let (nmpc_conser, ..) = figures(&nmpc);
+    // Conser. per family, in the order the families first appear.
+    let per_family = |m: &[EpisodeMetrics]| -> Vec<FamilyConser> {
+        let mut names: Vec<&str> = Vec::new();
+        for f in &families {
+            if !names.contains(f) {
+                names.push(f);
+            }
+        }
+        names
+            .into_iter()
+            .map(|n| {
+                let pick = |all: &[EpisodeMetrics]| -> Vec<EpisodeMetrics> {
+                    all.iter()
+                        .zip(&families)
+                        .filter(|(_, f)| **f == n)
+                        .map(|(e, _)| e.clone())
+                        .collect()
+                };
+                (n.to_string(), figures(&pick(m)).0, figures(&pick(&nmpc)).0)
+            })
+            .collect()
+    };
+    let evaluate = |p: &Policy| -> anyhow::Result<(Figures, Vec<FamilyConser>)> {
+        let r: Vec<EpisodeMetrics> =
+            roll_out(&cs, controller.clone(), Some(p), &validation, args.noise, 0)?
+                .into_iter()
+                .map(|r| r.0)
+                .collect();
+        Ok((figures(&r), per_family(&r)))
+    };
+    let save = |h: &History| -> anyhow::Result<()> {
+        write_atomic(&history_path, serde_json::to_string_pretty(h)?.as_bytes())
+    };
+    if history.rounds.is_empty() {
+        let ((conser, safety_b, collisions, overtakes), families) = evaluate(&init)?;
+        history.rounds.push(RoundRecord {
+            round: 0,
+            episodes: base.manifest.files.len(),
+            labelled: 0,
+            dropped: 0,
+            conser,
+            safety: safety_b,
+            collisions,
+            overtakes,
+            nmpc_conser,
+            families,
+        });
+        save(&history)?;
+    }
+    let expert = expert_config(steps, 20, BarrierMode::Disk)?;
+    for r in 1..=args.rounds {
+        let dir = args.out.join(format!("round-{r}"));
+        let (prev_model, prev_data) = if r == 1 {
+            (args.init.clone(), args.data.clone())
+        } else {
+            let d = args.out.join(format!("round-{}", r - 1));
+            (d.join("model"), d.join("data"))
+        };
+        if history.rounds.iter().any(|h| h.round == r) && dir.join("model/model.json").is_file() {
+            writeln!(out, "round {r}: done earlier, kept")?;
+            continue;
+        }
+        let policy = load_policy(&prev_model)?;
+        let prev = load(&prev_data)?;
+        // Roll out the current model; label every visited state the expert can start from.
+        let starts: Vec<Scenario> = wide(&cs, &safety, args.count, mix(args.seed, r as u64))?
+            .into_iter()
+            .map(|(s, _)| s)
+            .collect();
+        let visited: Vec<Start> = roll_out(
+            &cs,
+            controller.clone(),
+            Some(&policy),
+            &starts,
+            args.noise,
+            args.label_every,
+        )?
+        .into_iter()
+        .flat_map(|(_, v)| v)
+        .collect();
+        let labelled: Vec<anyhow::Result<Option<Labelled>>> = visited
+            .par_iter()
+            .enumerate()
+            .map(|(i, s)| {
+                if cs.disk(s.obstacle).b(&s.x, &0.0) <= 0.0 || s.x[3] < 0.0 {
+                    return Ok(None);
+                }
+                let scenario = Scenario::new(s.clone(), mix(args.seed, (r * 100_000 + i) as u64));
+                let (data, entry, _, _) = episode(&expert, &scenario, steps, None)?;
+                if entry.min_b < -1e-3 {
+                    return Ok(None);
+                }
+                let entry = FileEntry {
+                    family: Some(format!("dagger-{r}")),
+                    ..entry
+                };
+                Ok(Some((data.to_safetensors(expert.lidar.rays)?, entry)))
+            })
+            .collect();
+        let mut extra = Vec::new();
+        let mut dropped = 0;
+        for l in labelled {
+            match l? {
+                Some(e) => extra.push(e),
+                None => dropped += 1,
+            }
+        }
+        write_dataset(&dir.join("data"), &prev_data, &prev, &extra)?;
+        let train = TrainArgs {
+            data: dir.join("data"),
+            model: match kind {
+                Kind::Node => ModelArg::Node,
+                Kind::Dcbf => ModelArg::Dcbf,
+            },
+            out: dir.join("model"),
+            epochs: args.epochs,
+            solver: TrainSolver::Rk4,
+            substeps: 1,
+            seed: mix(args.seed, 0x7A1 + r as u64) % 1_000_000,
+            batch: args.batch,
+            seq: args.seq,
+            lr: 1e-3,
+            noise: 0.6,
+            theta_p: ThetaArg::Head,
+            barrier: BarrierArg::Disk,
+            feasibility: FeasibilityArg::Off,
+            val_episodes: 1,
+            init: Some(prev_model.clone()),
+            threads: 2,
+            max_batches: None,
+            resume: false,
+            force: true,
+        };
+        crate::train::run(&train, &mut std::io::sink())
+            .with_context(|| format!("round {r}: training"))?;
+        let model = load_policy(&dir.join("model"))?;
+        let ((conser, safety_b, collisions, overtakes), families) = evaluate(&model)?;
+        let rec = RoundRecord {
+            round: r,
+            episodes: prev.manifest.files.len() + extra.len(),
+            labelled: extra.len(),
+            dropped,
+            conser,
+            safety: safety_b,
+            collisions,
+            overtakes,
+            nmpc_conser,
+            families,
+        };
+        history.rounds.retain(|h| h.round != r);
+        history.rounds.push(rec);
+        save(&history)?;
+    }
+    writeln!(
+        out,
+        "| round | data episodes | labelled (dropped) | Conser. (m²) | Safety (m²) | collisions | overtakes | NMPC Conser. (m²) |"
+    )?;
+    writeln!(out, "|---|---|---|---|---|---|---|---|")?;
+    for h in &history.rounds {
+        writeln!(
+            out,
+            "| {} | {} | {} ({}) | {:.2} ± {:.2} | {:.3} | {} | {}/{} | {:.2} ± {:.2} |",
+            h.round,
+            h.episodes,
+            h.labelled,
+            h.dropped,
+            h.conser[0],
+            h.conser[1],
+            h.safety,
+            h.collisions,
+            h.overtakes,
+            args.validation,
+            h.nmpc_conser[0],
+            h.nmpc_conser[1]
+        )?;
+    }
+    for h in &history.rounds {
+        let parts: Vec<String> = h
+            .families
+            .iter()
+            .map(|(f, m, e)| format!("{f} {:.2} (expert {:.2})", m[0], e[0]))
+            .collect();
+        writeln!(
+            out,
+            "round {}, Conser. per family: {}",
+            h.round,
+            parts.join(", ")
+        )?;
+    }
+    writeln!(out, "-> {}", history_path.display())?;
+    Ok(())
+}
