@@ -179,6 +179,29 @@ fn roll_out(
         .collect()
 }
 
+/// A round's record from its evaluation.
+fn record(
+    round: usize,
+    episodes: usize,
+    labelled: usize,
+    dropped: usize,
+    ((conser, safety, collisions, overtakes), families): (Figures, Vec<FamilyConser>),
+    nmpc_conser: [f64; 2],
+) -> RoundRecord {
+    RoundRecord {
+        round,
+        episodes,
+        labelled,
+        dropped,
+        conser,
+        safety,
+        collisions,
+        overtakes,
+        nmpc_conser,
+        families,
+    }
+}
+
 /// Conser. (mean, std), Safety, collisions and overtakes of a set of episodes.
 fn figures(m: &[EpisodeMetrics]) -> Figures {
     let n = m.len().max(1) as f64;
@@ -355,19 +378,11 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         write_atomic(&history_path, serde_json::to_string_pretty(h)?.as_bytes())
     };
     if history.rounds.is_empty() {
-        let ((conser, safety_b, collisions, overtakes), families) = evaluate(&init)?;
-        history.rounds.push(RoundRecord {
-            round: 0,
-            episodes: base.manifest.files.len(),
-            labelled: 0,
-            dropped: 0,
-            conser,
-            safety: safety_b,
-            collisions,
-            overtakes,
-            nmpc_conser,
-            families,
-        });
+        let e = evaluate(&init)?;
+        let episodes = base.manifest.files.len();
+        history
+            .rounds
+            .push(record(0, episodes, 0, 0, e, nmpc_conser));
         save(&history)?;
     }
     let expert = expert_config(steps, 20, BarrierMode::Disk)?;
@@ -457,19 +472,9 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         crate::train::run(&train, &mut std::io::sink())
             .with_context(|| format!("round {r}: training"))?;
         let model = load_policy(&dir.join("model"))?;
-        let ((conser, safety_b, collisions, overtakes), families) = evaluate(&model)?;
-        let rec = RoundRecord {
-            round: r,
-            episodes: prev.manifest.files.len() + extra.len(),
-            labelled: extra.len(),
-            dropped,
-            conser,
-            safety: safety_b,
-            collisions,
-            overtakes,
-            nmpc_conser,
-            families,
-        };
+        let e = evaluate(&model)?;
+        let episodes = prev.manifest.files.len() + extra.len();
+        let rec = record(r, episodes, extra.len(), dropped, e, nmpc_conser);
         history.rounds.retain(|h| h.round != r);
         history.rounds.push(rec);
         save(&history)?;
