@@ -464,6 +464,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             feasibility: FeasibilityArg::Off,
             val_episodes: 1,
             init: Some(prev_model.clone()),
+            freeze_policy: false,
             threads: 2,
             max_batches: None,
             resume: false,

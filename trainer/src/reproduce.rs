@@ -92,6 +92,7 @@ fn train_args(
         feasibility,
         val_episodes: 1,
         init: None,
+        freeze_policy: false,
         threads: 2,
         max_batches: None,
         resume: false,

@@ -20,7 +20,7 @@ use crate::model::policy_net::{serialize, tensor_entry, varmap_bytes};
 use crate::model::synthesized::{PeriodInput, SeqBatch, ThetaMode, TrainModel};
 use crate::plots::{save, Curve, LinePlot};
 use anyhow::{bail, Context};
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device, Tensor, Var};
 use clap::{Args, ValueEnum};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::integrator::Dopri5Options;
@@ -123,6 +123,12 @@ pub struct TrainArgs {
     /// dCBF model from the neural ODE: the paper's two-stage scheme).
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Train only the dCBF's own parameters — the class-K gains and ϑp (its head, or its
+    /// constant) — with the policy network's layers frozen: the paper's second stage, after
+    /// `--init` from the neural ODE of the first (dCBF only).
+    #[arg(long)]
+    #[serde(default)]
+    pub freeze_policy: bool,
     /// Threads: each batch is split into this many parts computed in parallel (0: one per
     /// core). The default, 2, gives the same model on every machine (dopri5's steps are chosen
     /// per part); candle's own kernels run single-threaded (its small matrix products are
@@ -511,6 +517,7 @@ pub struct Trainer {
     /// The model being trained.
     pub model: TrainModel,
     opt: RmsProp,
+    opt_lr: f64,
     /// The optimiser's variables' names, in its order.
     names: Vec<String>,
     threads: usize,
@@ -536,12 +543,30 @@ impl Trainer {
         Ok(Self {
             model,
             opt,
+            opt_lr: lr,
             names,
             threads: threads.max(1),
             seq,
             rays,
             range,
         })
+    }
+
+    /// From now on only the dCBF's own parameters are trained (the gains, ϑp's head or
+    /// constant); the policy network's layers stay as they are.
+    pub fn freeze_policy(&mut self) -> anyhow::Result<()> {
+        let keep: Vec<(String, Var)> = self
+            .model
+            .named_vars()
+            .into_iter()
+            .filter(|(n, _)| n.starts_with("extra.") || n.starts_with("theta_head."))
+            .collect();
+        if keep.is_empty() {
+            bail!("the model has no dCBF parameters to train");
+        }
+        self.names = keep.iter().map(|(n, _)| n.clone()).collect();
+        self.opt = RmsProp::new(keep.into_iter().map(|(_, v)| v).collect(), self.opt_lr)?;
+        Ok(())
     }
 
     fn parts(
@@ -798,7 +823,13 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some((_, tensors)) = &init {
         load_into(&model.net_vars, tensors, "--init")?;
     }
+    if args.freeze_policy && args.model != ModelArg::Dcbf {
+        bail!("--freeze-policy trains the dCBF's parameters alone: it needs --model dcbf");
+    }
     let mut trainer = Trainer::new(model, args.lr, threads, args.seq, rays, range)?;
+    if args.freeze_policy {
+        trainer.freeze_policy()?;
+    }
     let mut state = match resumed {
         Some(s) => {
             read_checkpoint(&mut trainer, &args.out)?;

@@ -285,3 +285,56 @@ fn bad_input_is_refused_and_nothing_is_lost() {
         assert!(e.contains(name), "{flag}: {e}");
     }
 }
+
+/// The paper's second stage: `--freeze-policy` trains the dCBF's own parameters alone, so the
+/// policy network's layers come out exactly as `--init` gave them (without it they move); the
+/// flag is refused for the neural ODE.
+#[test]
+fn freeze_policy_trains_the_dcbf_parameters_alone() {
+    let data = dataset("freeze");
+    let d = data.to_str().unwrap();
+    let root = temp_dir("freeze-models");
+    let (node, frozen, free) = (root.join("node"), root.join("frozen"), root.join("free"));
+    trainer(&train_args(d, "node", node.to_str().unwrap(), "1")).unwrap();
+    let stage_two = |out: &Path, freeze: bool| {
+        let mut a = train_args(d, "dcbf", out.to_str().unwrap(), "2");
+        a.extend(["--init", node.to_str().unwrap(), "--feasibility", "off"]);
+        if freeze {
+            a.push("--freeze-policy");
+        }
+        trainer(&a).unwrap();
+    };
+    stage_two(&frozen, true);
+    stage_two(&free, false);
+    let layers = |dir: &Path| {
+        let t =
+            candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu).unwrap();
+        let mut names: Vec<&String> = t.keys().filter(|n| n.starts_with('l')).collect();
+        names.sort();
+        names
+            .into_iter()
+            .map(|n| {
+                (
+                    n.clone(),
+                    t[n].flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        layers(&frozen),
+        layers(&node),
+        "the frozen layers are the neural ODE's"
+    );
+    assert_ne!(
+        layers(&free),
+        layers(&node),
+        "trained end to end, they move"
+    );
+    let x = root.join("x");
+    let mut a = train_args(d, "node", x.to_str().unwrap(), "1");
+    a.push("--freeze-policy");
+    let e = trainer(&a).unwrap_err().to_string();
+    assert!(e.contains("--model dcbf"), "{e}");
+    let _ = fs::remove_dir_all(&root);
+}
