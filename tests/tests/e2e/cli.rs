@@ -27,6 +27,43 @@ fn filter_keeps_adversarial_episodes_safe_and_no_filter_does_not() {
     assert!(field(&unsafe_, "episodes_below_-1e-3") >= 15.0, "{unsafe_}");
 }
 
+/// The README's discretisation table (the paper's QP alone, adversarial reference), its pattern
+/// on the first 40 of its seeded starts: dopri5 at its default tolerances, RK4 with 10 sub-steps
+/// and ABM with 10 keep every episode above −1e-3 m², one RK4 step per period takes every
+/// episode below it, and nothing is relaxed.
+#[test]
+fn the_discretisation_table_holds_on_its_first_starts() {
+    let rows: [(&[&str], f64); 4] = [
+        (&[], 0.0),
+        (&["--solver", "rk4", "--substeps", "10"], 0.0),
+        (&["--solver", "abm", "--substeps", "10"], 0.0),
+        (&["--solver", "rk4", "--substeps", "1"], 40.0),
+    ];
+    for (extra, below) in rows {
+        let mut args = vec![
+            "--count",
+            "40",
+            "--seed",
+            "0",
+            "--feasibility",
+            "off",
+            "--allow-violations",
+        ];
+        args.extend_from_slice(extra);
+        let report = audit(&args);
+        assert_eq!(
+            field(&report, "episodes_below_-1e-3"),
+            below,
+            "{extra:?}: {report}"
+        );
+        assert!(
+            field(&report, "max_bound_violation") <= 1e-9,
+            "{extra:?}: {report}"
+        );
+        assert_eq!(field(&report, "relaxed_steps"), 0.0, "{extra:?}: {report}");
+    }
+}
+
 #[test]
 fn fixed_step_mode_with_substeps_is_safe() {
     let report = audit(&[
