@@ -7,31 +7,10 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use super::common::trainer;
+use super::common::{snapshot, trainer};
 
 fn temp_dir(name: &str) -> PathBuf {
     super::common::fresh_dir(&format!("bad-{name}"))
-}
-
-/// Every file under `dir` with its bytes (empty when `dir` does not exist).
-fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut files = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let Ok(entries) = fs::read_dir(&d) else {
-            continue;
-        };
-        for e in entries {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                files.push((p.clone(), fs::read(&p).unwrap()));
-            }
-        }
-    }
-    files.sort();
-    files
 }
 
 /// Runs `args`, expects an error whose message holds every `needle`, and checks that `watched`

@@ -2,7 +2,7 @@
 
 use clap::Parser;
 use dcbf_trainer::{run, Cli};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Runs `trainer ARGS...` in-process and returns what it printed.
 pub fn trainer(args: &[&str]) -> anyhow::Result<String> {
@@ -31,4 +31,25 @@ pub fn fresh_dir(name: &str) -> PathBuf {
     let dir = temp_dir(name);
     std::fs::create_dir_all(&dir).unwrap();
     dir
+}
+
+/// Every file under `dir` with its bytes (empty when `dir` does not exist).
+pub fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                files.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    files
 }

@@ -8,7 +8,7 @@ use dcbf_trainer::model::policy_net::PolicyNet;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use super::common::trainer;
+use super::common::{snapshot, trainer};
 
 fn temp_dir(name: &str) -> PathBuf {
     super::common::temp_dir(&format!("train-{name}"))
@@ -50,23 +50,6 @@ fn train_args<'a>(data: &'a str, model: &'a str, out: &'a str, epochs: &'a str) 
         "--max-batches",
         "2",
     ]
-}
-
-fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut files = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                files.push((p.clone(), fs::read(&p).unwrap()));
-            }
-        }
-    }
-    files.sort();
-    files
 }
 
 #[test]
