@@ -13,9 +13,10 @@
 use crate::dataset::{episode_name, load, sha256_hex, Dataset, DatasetConfig, FileEntry, Manifest};
 use crate::files::{check_output_dir, read, write_atomic};
 use crate::generate::{episode, expert_config};
+use crate::reproduce::train_args;
 use crate::starts::wide;
-use crate::train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
-use crate::{BarrierArg, FeasibilityArg};
+use crate::train::{ModelArg, TrainArgs};
+use crate::FeasibilityArg;
 use anyhow::{bail, Context};
 use clap::Args;
 use dcbf_core::barrier::Barrier;
@@ -444,31 +445,27 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             }
         }
         write_dataset(&dir.join("data"), &prev_data, &prev, &extra)?;
+        // The reproduction's training (the paper's settings) with this round's data, sizes
+        // and seed, warm-started from the current model.
+        let model_arg = match kind {
+            Kind::Node => ModelArg::Node,
+            Kind::Dcbf => ModelArg::Dcbf,
+        };
+        let seed = mix(args.seed, 0x7A1 + r as u64) % 1_000_000;
+        let base_args = train_args(
+            &dir.join("data"),
+            model_arg,
+            dir.join("model"),
+            args.epochs,
+            seed,
+            FeasibilityArg::Off,
+            true,
+        );
         let train = TrainArgs {
-            data: dir.join("data"),
-            model: match kind {
-                Kind::Node => ModelArg::Node,
-                Kind::Dcbf => ModelArg::Dcbf,
-            },
-            out: dir.join("model"),
-            epochs: args.epochs,
-            solver: TrainSolver::Rk4,
-            substeps: 1,
-            seed: mix(args.seed, 0x7A1 + r as u64) % 1_000_000,
             batch: args.batch,
             seq: args.seq,
-            lr: 1e-3,
-            noise: 0.6,
-            theta_p: ThetaArg::Head,
-            barrier: BarrierArg::Disk,
-            feasibility: FeasibilityArg::Off,
-            val_episodes: 1,
             init: Some(prev_model.clone()),
-            freeze_policy: false,
-            threads: 2,
-            max_batches: None,
-            resume: false,
-            force: true,
+            ..base_args
         };
         crate::train::run(&train, &mut std::io::sink())
             .with_context(|| format!("round {r}: training"))?;

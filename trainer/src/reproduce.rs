@@ -65,7 +65,10 @@ impl ReproduceArgs {
     }
 }
 
-fn train_args(
+/// The training `reproduce` runs (the paper's settings: RK4 one step, batch 20 × 10, RMSprop 1e-3,
+/// noise up to 0.6, the ϑp head, the disk) for `model` on `data` into `out`; `dagger` starts
+/// from it too.
+pub(crate) fn train_args(
     data: &Path,
     model: ModelArg,
     out: PathBuf,

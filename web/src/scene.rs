@@ -591,9 +591,7 @@ impl Scene {
             },
             feasibility: FeasibilityReading {
                 law_index: layer.and_then(|l| l.law().map(|(i, _)| i)),
-                law: layer
-                    .and_then(|l| l.law().map(|(i, _)| l.config.library[i].name.to_string()))
-                    .unwrap_or_default(),
+                law: self.law_name(),
                 score: layer.and_then(|l| l.score()),
                 uncertified_periods: layer.map_or(0, |l| l.uncertified_periods),
                 rows: filter.feasibility_rows,
@@ -634,6 +632,15 @@ impl Scene {
         }
     }
 
+    /// The name of the dCBF car's backup law in force (empty before the first period or
+    /// without the feasibility layer).
+    fn law_name(&self) -> String {
+        let layer = self.dcbf().sim.filter().feasibility.as_ref();
+        layer
+            .and_then(|l| l.law().map(|(i, _)| l.config.library[i].name.to_string()))
+            .unwrap_or_default()
+    }
+
     /// The dCBF car's QP at the display time, whole (`None` before the first sample).
     pub fn read_qp(&self) -> Option<QpPanel> {
         let car = self.dcbf();
@@ -641,7 +648,7 @@ impl Scene {
         Some(QpPanel {
             t,
             live: car.live.is_some(),
-            law: self.read_rows().feasibility.law,
+            law: self.law_name(),
             qp: qp.clone(),
         })
     }
