@@ -3,7 +3,10 @@
 #  - the wasm32-unknown-unknown target,
 #  - wasm-bindgen-cli at exactly the version of the wasm-bindgen crate in Cargo.lock,
 #  - binaryen's wasm-opt from npm (scripts/tools/), when npm is there,
-#  - Debian's chromium and the browser test's npm packages (tests/browser/).
+#  - Debian's chromium and the browser test's npm packages (tests/browser/),
+#  - the Python tests' virtual environment (python/requirements-test.txt: maturin, pytest, numpy,
+#    torch, qpth), once, under ~/.cache/dcbf/ (or $DCBF_CACHE), keyed by the requirements' hash;
+#    it prints the environment's path last (scripts/python-env.sh reads it the same way).
 # Safe to run again: each step checks first and does nothing when already done.
 #
 #   --page   only what building the page needs (the wasm target, wasm-bindgen-cli, wasm-opt), as
@@ -89,4 +92,14 @@ if ! cmp -s tests/browser/package-lock.json "${stamp}" 2>/dev/null; then
   (cd tests/browser && npm ci --no-audit --no-fund --loglevel=error)
   cp tests/browser/package-lock.json "${stamp}"
 fi
-echo "setup: ok (wasm-bindgen ${want}, $(node --version), $(/usr/bin/chromium --version 2>/dev/null | head -n 1))"
+# The Python tests' environment, outside the clone so that a fresh clone reuses it. torch from
+# PyPI is about 6 GB installed (the CUDA build; it runs on the CPU): the first run downloads it.
+venv=$(scripts/python-env.sh)
+if [ ! -f "${venv}/.dcbf-ready" ]; then
+  echo "setup: creating the Python test environment ${venv} (torch is large: a few minutes once)"
+  rm -rf "${venv}"
+  python3 -m venv "${venv}"
+  "${venv}/bin/pip" install --quiet --disable-pip-version-check -r python/requirements-test.txt
+  touch "${venv}/.dcbf-ready"
+fi
+echo "setup: ok (wasm-bindgen ${want}, $(node --version), $(/usr/bin/chromium --version 2>/dev/null | head -n 1), Python env ${venv})"

@@ -20,6 +20,14 @@ RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 step "native tests"
 cargo test --workspace
 
+step "the Python package: its wheel (maturin) and its tests (pytest, torch and qpth)"
+venv=$(scripts/python-env.sh)
+rm -rf target/wheels
+(cd python && "${venv}/bin/maturin" build --release --quiet --out ../target/wheels)
+"${venv}/bin/pip" install --quiet --disable-pip-version-check --force-reinstall --no-deps target/wheels/dcbf-*.whl
+# The trainer the native tests just built runs a model exported from PyTorch.
+DCBF_TRAINER=target/debug/trainer "${venv}/bin/python" -m pytest -q python/tests
+
 step "wasm32 build of dcbf-core and dcbf-web"
 cargo build --release --target wasm32-unknown-unknown -p dcbf-core -p dcbf-web
 

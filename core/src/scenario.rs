@@ -239,6 +239,23 @@ impl ScenarioSpec {
     }
 }
 
+/// `count` seeded scenarios from the default [`StartSampler`](crate::sampler::StartSampler)
+/// inside the start set of `safety` (fewer when the sampler runs out of tries); scenario `i`
+/// gets the episode seed `seed · 100000 + i`. The one convention `trainer scenarios`, `trainer
+/// eval --count --seed` and the Python package share.
+pub fn sample_scenarios(cs: &CaseStudy, safety: &Safety, count: usize, seed: u64) -> Vec<Scenario> {
+    let sampler = crate::sampler::StartSampler {
+        safety: safety.clone(),
+        ..crate::sampler::StartSampler::default()
+    };
+    sampler
+        .sample_many(cs, seed, count)
+        .into_iter()
+        .enumerate()
+        .map(|(i, start)| Scenario::new(start, seed.wrapping_mul(100_000).wrapping_add(i as u64)))
+        .collect()
+}
+
 /// Parses and validates a whole scenario file against the default [`Safety`]; the first invalid
 /// entry rejects it.
 pub fn parse_scenarios(bytes: &[u8], cs: &CaseStudy) -> Result<Vec<Scenario>, ScenarioError> {

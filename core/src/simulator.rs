@@ -80,6 +80,10 @@ pub enum ReferenceSpec {
     /// A person's commands, changed between periods with [`Simulation::drive`] (see
     /// [`DriverReference`]); nothing commanded at the start.
     Driver,
+    /// An outside controller's rate `y`, set between periods with [`Simulation::drive`] and held
+    /// over the period (a zero-order hold: `0` is `y = 0`, not a return toward rest); `y = 0`
+    /// at the start.
+    Held,
 }
 
 /// The simulation's settings.
@@ -241,6 +245,10 @@ impl Simulation {
             )),
             ReferenceSpec::Zero => SimReference::Zero(ZeroReference),
             ReferenceSpec::Driver => SimReference::Driver(DriverReference::default()),
+            ReferenceSpec::Held => SimReference::Driver(DriverReference {
+                centring: 0.0,
+                ..DriverReference::default()
+            }),
         };
         let nmpc = match &cfg.controller {
             Controller::Nmpc(c) => Some(Box::new(
@@ -508,8 +516,9 @@ impl Simulation {
     }
 
     /// The person's commands `(δ̇, ȧ)` for the coming periods, with the
-    /// [`ReferenceSpec::Driver`] reference (`0` lets a control return toward rest). Not finite,
-    /// or another reference: an error, and nothing changes.
+    /// [`ReferenceSpec::Driver`] reference (`0` lets a control return toward rest), or the held
+    /// rate of [`ReferenceSpec::Held`]. Not finite, or another reference: an error, and nothing
+    /// changes.
     pub fn drive(&mut self, command: [f64; 2]) -> Result<(), SimError> {
         if command.iter().any(|c| !c.is_finite()) {
             return Err(SimError::Config(format!(
@@ -522,7 +531,7 @@ impl Simulation {
                 Ok(())
             }
             _ => Err(SimError::Config(
-                "drive: the episode's reference is not the driver's".into(),
+                "drive: the episode's reference is neither the driver's nor a held one".into(),
             )),
         }
     }
@@ -972,7 +981,7 @@ mod tests {
     }
 
     #[test]
-    fn the_driver_reference_follows_its_commands_and_lets_go_toward_rest() {
+    fn the_driver_and_held_references_follow_their_commands() {
         let cs = CaseStudy::default();
         let start = StartSampler::default().sample_many(&cs, 7, 1).remove(0);
         let cfg = |controller| SimConfig {
@@ -1006,8 +1015,23 @@ mod tests {
         let mut z =
             Simulation::new(cfg(Controller::NeuralOde), &scenario, ReferenceSpec::Zero).unwrap();
         let err = z.drive([0.1, 0.0]).unwrap_err().to_string();
-        assert!(err.contains("not the driver"), "{err}");
+        assert!(err.contains("neither the driver's"), "{err}");
         assert_eq!(s.state(), &before[..]);
+        // A held rate: `0` is `y = 0` (δ stays where the driver left it), not a return to rest.
+        let mut h =
+            Simulation::new(cfg(Controller::NeuralOde), &scenario, ReferenceSpec::Held).unwrap();
+        h.drive([0.3, 0.0]).unwrap();
+        h.step().unwrap();
+        let held = h.state()[4];
+        assert!((held - (d0 + 0.03)).abs() < 1e-12, "{:?}", h.state());
+        h.drive([0.0, 0.5]).unwrap();
+        h.step().unwrap();
+        assert_eq!(h.state()[4], held);
+        assert!(
+            (h.state()[5] - (a0 + 0.05)).abs() < 1e-12,
+            "{:?}",
+            h.state()
+        );
         // Through the filter the same command is kept inside the bounds' rates.
         let mut f =
             Simulation::new(cfg(Controller::Dcbf), &scenario, ReferenceSpec::Driver).unwrap();

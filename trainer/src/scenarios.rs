@@ -7,8 +7,7 @@ use anyhow::bail;
 use clap::Args;
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::safety::Safety;
-use dcbf_core::sampler::StartSampler;
-use dcbf_core::scenario::{scenarios_to_json, Scenario};
+use dcbf_core::scenario::{sample_scenarios, scenarios_to_json, Scenario};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -42,20 +41,11 @@ pub fn sample(count: usize, seed: u64) -> anyhow::Result<Vec<Scenario>> {
 /// The `count` seeded scenarios of `seed` inside the start set of `safety` (shared with `eval
 /// --count --seed` and `generate`).
 pub fn sample_with(count: usize, seed: u64, safety: &Safety) -> anyhow::Result<Vec<Scenario>> {
-    let cs = CaseStudy::default();
-    let sampler = StartSampler {
-        safety: safety.clone(),
-        ..StartSampler::default()
-    };
-    let starts = sampler.sample_many(&cs, seed, count);
-    if starts.len() < count {
-        bail!("the sampler found only {} safe starts", starts.len());
+    let scenarios = sample_scenarios(&CaseStudy::default(), safety, count, seed);
+    if scenarios.len() < count {
+        bail!("the sampler found only {} safe starts", scenarios.len());
     }
-    Ok(starts
-        .into_iter()
-        .enumerate()
-        .map(|(i, start)| Scenario::new(start, seed.wrapping_mul(100_000).wrapping_add(i as u64)))
-        .collect())
+    Ok(scenarios)
 }
 
 /// Runs `trainer scenarios`.
