@@ -25,7 +25,8 @@ venv=$(scripts/python-env.sh)
 rm -rf target/wheels
 (cd python && "${venv}/bin/maturin" build --release --quiet --out ../target/wheels)
 "${venv}/bin/pip" install --quiet --disable-pip-version-check --force-reinstall --no-deps target/wheels/dcbf-*.whl
-# The trainer the native tests just built runs a model exported from PyTorch.
+# The trainer runs a model exported from PyTorch (a debug build: its dependencies are warm).
+cargo build --quiet -p dcbf-trainer --bin trainer
 DCBF_TRAINER=target/debug/trainer "${venv}/bin/python" -m pytest -q python/tests
 
 step "wasm32 build of dcbf-core and dcbf-web"
