@@ -2,6 +2,7 @@
 
 use crate::obstacle::Obstacle;
 use crate::real::Real;
+use crate::system::PlanarQuadrotor;
 
 /// A (possibly time-varying) safety function `b(x, t)`: the safe set is `b ≥ 0`.
 pub trait Barrier {
@@ -54,5 +55,69 @@ impl Barrier for DiskBarrier {
         let dx = x[self.px_index].clone() - ox;
         let dy = x[self.py_index].clone() - oy + self.y_offset;
         dx.square() + dy.square() - self.radius * self.radius
+    }
+}
+
+/// Safety functions of the planar quadrotor ([`PlanarQuadrotor`], state
+/// `(px, pz, φ, vx, vz, ω)`), each affine in the state and of relative degree 2 in the rotor
+/// speeds (3 in their rates).
+///
+/// The floor alone is not enough to filter an adversary: its dCBF row acts only on the collective
+/// thrust (`a ∝ cos φ · (w1, w2)`), so a reference that rolls the vehicle over leaves the thrust
+/// no vertical authority and the QP infeasible. The two tilt limits keep `|φ| ≤ φ_max`, hence
+/// `cos φ ≥ cos φ_max`, through the differential thrust; [`Self::floor_and_tilt`] gives all three.
+///
+/// ```
+/// use dcbf_core::barrier::{Barrier, QuadrotorBarrier};
+///
+/// let x = [0.0, 1.5, 0.1, 0.0, -1.0, 0.0]; // 1.5 m up, rolled 0.1 rad
+/// let b: Vec<f64> = QuadrotorBarrier::floor_and_tilt(0.0, 0.5)
+///     .iter()
+///     .map(|barrier| barrier.b(&x, &0.0))
+///     .collect();
+/// assert_eq!(b, [1.5, 0.4, 0.6]);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum QuadrotorBarrier {
+    /// Stay above a floor: `b = pz − z_min`, m.
+    Floor {
+        /// Height of the floor, m.
+        z_min: f64,
+    },
+    /// Roll at most `max` to one side: `b = max − side · φ`, rad (`side = +1`: `φ ≤ max`;
+    /// `side = −1`: `φ ≥ −max`). One-sided, so that `∂b/∂φ` never vanishes (a symmetric
+    /// `max² − φ²` loses its relative degree at `φ = 0`, where its dCBF row has `a = 0`).
+    Tilt {
+        /// The largest roll, rad, in `(0, π/2)`.
+        max: f64,
+        /// `+1` or `−1`.
+        side: f64,
+    },
+}
+
+impl QuadrotorBarrier {
+    /// The floor at `z_min` and both tilt limits `|φ| ≤ tilt_max`, in that order.
+    pub fn floor_and_tilt(z_min: f64, tilt_max: f64) -> Vec<Self> {
+        vec![
+            Self::Floor { z_min },
+            Self::Tilt {
+                max: tilt_max,
+                side: 1.0,
+            },
+            Self::Tilt {
+                max: tilt_max,
+                side: -1.0,
+            },
+        ]
+    }
+}
+
+impl Barrier for QuadrotorBarrier {
+    #[inline]
+    fn b<S: Real>(&self, x: &[S], _t: &S) -> S {
+        match *self {
+            Self::Floor { z_min } => x[PlanarQuadrotor::PZ].clone() - z_min,
+            Self::Tilt { max, side } => -(x[PlanarQuadrotor::PHI].clone() * side) + max,
+        }
     }
 }

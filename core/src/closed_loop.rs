@@ -132,6 +132,9 @@ pub struct EpisodeSummary {
     pub min_b: f64,
     /// When it occurred.
     pub min_b_time: f64,
+    /// Smallest `b` of each barrier over the samples, in the order the barriers were given (the
+    /// barriers of one system may have different units).
+    pub min_b_each: Vec<f64>,
     /// Largest distance of `u` outside its bounds over the samples (0 if always inside).
     pub max_bound_violation: f64,
     /// Right-hand-side evaluations with a relaxed QP.
@@ -161,6 +164,53 @@ pub struct EpisodeGrid {
 
 /// Runs `grid.periods` periods of the synthesized model from `z0 = (x0, u0)`, auditing `b` of
 /// every barrier and the control bounds at every sample.
+///
+/// `filter: None` runs the plain neural ODE `u̇ = y` (the reference unfiltered), for contrast.
+///
+/// ```
+/// use dcbf_core::barrier::QuadrotorBarrier;
+/// use dcbf_core::closed_loop::{run_episode, EpisodeGrid};
+/// use dcbf_core::filter::{ControlBounds, DcbfFilter};
+/// use dcbf_core::hocbf::{GenericHocbf, HocbfParams};
+/// use dcbf_core::integrator::{Dopri5Options, Integrator, Method};
+/// use dcbf_core::reference::QuadrotorDiveReference;
+/// use dcbf_core::system::PlanarQuadrotor;
+///
+/// let quad = PlanarQuadrotor::default();
+/// let barriers = QuadrotorBarrier::floor_and_tilt(0.0, 0.5);
+/// let bounds = ControlBounds {
+///     lower: vec![200.0; 2],
+///     upper: vec![1000.0; 2],
+///     gain: 10.0,
+///     margin: 0.002,
+/// };
+/// let params = HocbfParams::new(vec![1.0, 2.0], 2.0);
+/// let mut filter = DcbfFilter::new(
+///     GenericHocbf::new(quad, barriers.clone()),
+///     bounds.clone(),
+///     params,
+/// );
+/// // z = (x, u): 1.5 m up, sinking at 0.5 m/s, hovering rotors; dived at the floor for 1 s.
+/// let w = quad.hover_speed();
+/// let z0 = [0.0, 1.5, 0.0, 0.0, -0.5, 0.0, w, w];
+/// let grid = EpisodeGrid { t0: 0.0, dt: 0.1, periods: 10, sample_dt: 0.01 };
+/// let mut reference = QuadrotorDiveReference::new(quad, [200.0, 1000.0]);
+/// let mut integrator = Integrator::new(Method::Dopri5(Dopri5Options::default())).unwrap();
+/// let e = run_episode(
+///     &quad,
+///     Some(&mut filter),
+///     &mut reference,
+///     &barriers,
+///     &bounds,
+///     &z0,
+///     grid,
+///     &mut integrator,
+/// )
+/// .unwrap();
+/// assert_eq!(e.samples, 101);
+/// assert!(e.min_b >= 0.0 && e.relaxed_evals == 0);
+/// assert_eq!(e.min_b_each.len(), 3); // floor, tilt +, tilt −
+/// ```
 pub fn run_episode<Sys, R, Ref, B>(
     system: &Sys,
     filter: Option<&mut DcbfFilter<R>>,
@@ -182,6 +232,7 @@ where
     let mut summary = EpisodeSummary {
         min_b: f64::INFINITY,
         min_b_time: grid.t0,
+        min_b_each: vec![f64::INFINITY; barriers.len()],
         max_bound_violation: 0.0,
         relaxed_evals: 0,
         max_slack: 0.0,
@@ -205,8 +256,9 @@ where
                 return;
             }
             summary.samples += 1;
-            for b in barriers {
+            for (b, min_b) in barriers.iter().zip(&mut summary.min_b_each) {
                 let v = b.b(&zs[..nx], &t);
+                *min_b = min_b.min(v);
                 if v < summary.min_b {
                     summary.min_b = v;
                     summary.min_b_time = t;

@@ -139,6 +139,34 @@ pub struct DcbfFilter<R> {
 
 impl<R: RowSource> DcbfFilter<R> {
     /// A filter over `rows` with unit weights.
+    ///
+    /// ```
+    /// use dcbf_core::barrier::QuadrotorBarrier;
+    /// use dcbf_core::filter::{ControlBounds, DcbfFilter};
+    /// use dcbf_core::hocbf::{GenericHocbf, HocbfParams};
+    /// use dcbf_core::qp::QpStatus;
+    /// use dcbf_core::system::PlanarQuadrotor;
+    ///
+    /// let quad = PlanarQuadrotor::default();
+    /// let chain = GenericHocbf::new(quad, QuadrotorBarrier::floor_and_tilt(0.0, 0.5));
+    /// let bounds = ControlBounds {
+    ///     lower: vec![200.0; 2],  // rotor speeds, rad/s
+    ///     upper: vec![1000.0; 2],
+    ///     gain: 10.0,             // 1/s
+    ///     margin: 0.002,
+    /// };
+    /// let mut filter = DcbfFilter::new(chain, bounds, HocbfParams::new(vec![1.0, 2.0], 2.0));
+    /// // 1.2 m up, sinking at 0.5 m/s; the reference cuts both rotors at 3000 rad/s².
+    /// let (x, u) = ([0.0, 1.2, 0.0, 0.0, -0.5, 0.0], [quad.hover_speed(); 2]);
+    /// filter.filter(&x, &u, 0.0, &[-3000.0, -3000.0])?;
+    /// let udot = &filter.solution.yhat;
+    /// assert_eq!(filter.solution.status, QpStatus::Solved);
+    /// // The floor's row lets them slow down at only about 29 rad/s² ...
+    /// assert!(udot.iter().all(|&d| (d + 28.6).abs() < 0.1), "{udot:?}");
+    /// // ... and every dCBF row a · u̇ + c ≥ 0 holds.
+    /// assert!(filter.last_rows.iter().all(|r| r.psi_next(udot) >= -1e-9));
+    /// # Ok::<(), dcbf_core::filter::FilterError>(())
+    /// ```
     pub fn new(rows: R, bounds: ControlBounds, params: HocbfParams) -> Self {
         let nu = rows.nu();
         Self {
@@ -191,6 +219,30 @@ impl<R: RowSource> DcbfFilter<R> {
     /// Filters the reference `y` at `(x, u, t)`; the result is in [`Self::solution`] (`yhat` is
     /// `u̇*`, `status` says whether the dCBF rows had to be relaxed). `x`, `u` and `y` of the wrong
     /// length or not finite, and bounds without one entry per control, are typed errors.
+    ///
+    /// ```
+    /// # use dcbf_core::barrier::QuadrotorBarrier;
+    /// # use dcbf_core::filter::{ControlBounds, DcbfFilter, FilterError};
+    /// # use dcbf_core::hocbf::{GenericHocbf, HocbfParams};
+    /// # use dcbf_core::system::PlanarQuadrotor;
+    /// # let quad = PlanarQuadrotor::default();
+    /// # let chain = GenericHocbf::new(quad, QuadrotorBarrier::floor_and_tilt(0.0, 0.5));
+    /// # let bounds = ControlBounds {
+    /// #     lower: vec![200.0; 2],
+    /// #     upper: vec![1000.0; 2],
+    /// #     gain: 10.0,
+    /// #     margin: 0.002,
+    /// # };
+    /// let mut filter = DcbfFilter::new(chain, bounds, HocbfParams::new(vec![1.0, 2.0], 2.0));
+    /// let (x, u) = ([0.0, 1.2, 0.0, 0.0, -0.5, 0.0], [quad.hover_speed(); 2]);
+    /// // A reference the filter lets through unchanged: every row holds with room.
+    /// filter.filter(&x, &u, 0.0, &[10.0, 10.0])?;
+    /// assert_eq!(filter.solution.yhat, [10.0, 10.0]);
+    /// // One rate for two controls is a typed error, not a panic.
+    /// let err = filter.filter(&x, &u, 0.0, &[1.0]).unwrap_err();
+    /// assert!(matches!(err, FilterError::Reference(_)));
+    /// # Ok::<(), FilterError>(())
+    /// ```
     pub fn filter(&mut self, x: &[f64], u: &[f64], t: f64, y: &[f64]) -> Result<(), FilterError> {
         let nu = self.rows.nu();
         if y.len() != nu || y.iter().any(|v| !v.is_finite()) {

@@ -47,7 +47,7 @@ pub mod taylor;
 
 /// The names most users need.
 pub mod prelude {
-    pub use crate::barrier::{Barrier, DiskBarrier};
+    pub use crate::barrier::{Barrier, DiskBarrier, QuadrotorBarrier};
     pub use crate::closed_loop::{run_episode, EpisodeGrid, EpisodeSummary};
     pub use crate::config::CaseStudy;
     pub use crate::filter::{ControlBounds, DcbfFilter};
@@ -58,5 +58,5 @@ pub mod prelude {
     pub use crate::obstacle::Obstacle;
     pub use crate::qp::{ClarabelQp, DenseQp, QpProblem, QpSolution, QpSolver, QpStatus, RowKind};
     pub use crate::real::Real;
-    pub use crate::system::{Bicycle, ControlSystem, SteeredUnicycle};
+    pub use crate::system::{Bicycle, ControlSystem, PlanarQuadrotor, SteeredUnicycle};
 }

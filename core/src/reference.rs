@@ -2,6 +2,7 @@
 
 use crate::obstacle::Obstacle;
 use crate::rng::SimRng;
+use crate::system::PlanarQuadrotor;
 
 /// Produces the reference control rate `y` that the filter corrects.
 pub trait Reference {
@@ -87,6 +88,60 @@ impl Reference for AdversarialReference {
         let delta_target = (4.0 * err).clamp(-self.u_max[0], self.u_max[0]);
         out[0] = self.gain * (delta_target - u[0]);
         out[1] = self.gain * (self.u_max[1] - u[1]);
+    }
+}
+
+/// Drives the planar quadrotor ([`PlanarQuadrotor`]) at the floor with full authority: it cuts
+/// the collective thrust to the rotors' lower bound and rolls toward `roll` (past any tilt limit,
+/// so that the thrust leans away from the vertical) as hard as the rotors allow, with a rate
+/// `y = gain · (w_target − w)` far above what the bound rows allow.
+///
+/// The roll is a PD law on `φ` whose torque is put on the rotors with the collective at its
+/// minimum: the rotor on the side to lift runs above `w_min`, the other at `w_min`.
+#[derive(Clone, Debug)]
+pub struct QuadrotorDiveReference {
+    /// The vehicle (for its inertia, arm and thrust coefficient).
+    pub quadrotor: PlanarQuadrotor,
+    /// Rotor speed bounds `(w_min, w_max)`, rad/s, the targets saturate at.
+    pub speeds: [f64; 2],
+    /// The roll aimed at, rad (1.2: past the tilt limits, toward a flip).
+    pub roll: f64,
+    /// The roll PD law's gains `(k_φ, k_ω)`, 1/s² and 1/s (100, 20).
+    pub roll_gains: [f64; 2],
+    /// Rate gain, 1/s (50).
+    pub gain: f64,
+}
+
+impl QuadrotorDiveReference {
+    /// A dive within the rotor speed bounds `speeds = (w_min, w_max)`, rolling toward 1.2 rad.
+    pub fn new(quadrotor: PlanarQuadrotor, speeds: [f64; 2]) -> Self {
+        Self {
+            quadrotor,
+            speeds,
+            roll: 1.2,
+            roll_gains: [100.0, 20.0],
+            gain: 50.0,
+        }
+    }
+}
+
+impl Reference for QuadrotorDiveReference {
+    fn y(&mut self, _t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let q = &self.quadrotor;
+        let [lo, hi] = self.speeds;
+        let [kp, kd] = self.roll_gains;
+        let alpha = kp * (self.roll - x[PlanarQuadrotor::PHI]) - kd * x[PlanarQuadrotor::OMEGA];
+        // w1² − w2² for that roll acceleration, on top of the lower bound.
+        let extra = (alpha * q.inertia / (q.arm * q.thrust_coefficient)).abs();
+        let lifted = (lo * lo + extra).sqrt().min(hi);
+        let target = if alpha >= 0.0 {
+            [lifted, lo]
+        } else {
+            [lo, lifted]
+        };
+        for j in 0..2 {
+            out[j] = self.gain * (target[j] - u[j]);
+        }
     }
 }
 

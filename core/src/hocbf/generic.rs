@@ -16,6 +16,32 @@ use num_dual::{Dual2DVec64, DualDVec64};
 /// whole chain follows from the time derivatives `b, ḃ, …, b^(m+1)` along that flow. Those come
 /// from one evaluation of `h` and `b` on Taylor polynomials; their coefficients are dual numbers
 /// in `u` (for `a = ∂ψm/∂u`) or second-order dual numbers in `(x, u)` (for the row's gradients).
+///
+/// The relative degree `m` is the number of class-K gains in the [`HocbfParams`] a row is asked
+/// for; find it with [`relative_degree`]. A row asked for with `m` above the barrier's degree is
+/// an error ([`HocbfError::RelativeDegree`]); with `m` below it the row's `a` is zero (`u` does
+/// not reach `ψm`), so always check the degree first.
+///
+/// ```
+/// use dcbf_core::barrier::QuadrotorBarrier;
+/// use dcbf_core::hocbf::{DcbfRow, GenericHocbf, HocbfParams, RowSource};
+/// use dcbf_core::system::PlanarQuadrotor;
+///
+/// let quad = PlanarQuadrotor::default();
+/// // One row per barrier: the floor pz ≥ 0 and the tilt limits |φ| ≤ 0.5 rad.
+/// let chain = GenericHocbf::new(quad, QuadrotorBarrier::floor_and_tilt(0.0, 0.5));
+/// let params = HocbfParams::new(vec![1.0, 2.0], 2.0); // m = 2: p1, p2; and ϑp
+/// // Hovering level 1.5 m up while sinking at 0.5 m/s.
+/// let (x, u) = ([0.0, 1.5, 0.0, 0.0, -0.5, 0.0], [quad.hover_speed(); 2]);
+/// let mut row = DcbfRow::default();
+/// chain.row(0, &params, &x, &u, 0.0, &mut row)?;
+/// // ψ0 = b = 1.5, ψ1 = ḃ + p1 b = 1, ψ2 = b̈ + (p1 + p2) ḃ + p1 p2 b = 1.5
+/// let expected = [1.5, 1.0, 1.5];
+/// assert!(row.psi.iter().zip(expected).all(|(p, e)| (p - e).abs() < 1e-9));
+/// // ψ3 = a · u̇ + c: speeding the rotors up raises it.
+/// assert!(row.a.iter().all(|&a| a > 0.0));
+/// # Ok::<(), dcbf_core::hocbf::HocbfError>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct GenericHocbf<Sys, B> {
     /// The system `ẋ = h(x, u)`.
@@ -98,7 +124,25 @@ fn hessian_entry(d: &Dual2DVec64, i: usize, j: usize) -> f64 {
 /// point, searching up to `max_order`; `None` if none does.
 ///
 /// This is a pointwise check: at isolated points the coefficient of `u` can vanish (the bicycle's
-/// `∂b̈/∂u` is zero when the ego is at rest), and the order reported is then higher.
+/// `∂b̈/∂u` is zero when the ego is at rest), and the order reported is then higher. Check it
+/// where the chain will run (at the start, say); the relative degree in `u̇`, the filter's
+/// variable, is one more.
+///
+/// ```
+/// use dcbf_core::barrier::QuadrotorBarrier;
+/// use dcbf_core::hocbf::relative_degree;
+/// use dcbf_core::system::PlanarQuadrotor;
+///
+/// let quad = PlanarQuadrotor::default();
+/// let floor = QuadrotorBarrier::Floor { z_min: 0.0 };
+/// let x = [0.0, 1.5, 0.0, 0.0, -0.5, 0.0];
+/// // The rotor speeds first appear in b̈ = v̇z: degree 2 in u (3 in u̇).
+/// let u = [quad.hover_speed(); 2];
+/// assert_eq!(relative_degree(&quad, &floor, &x, &u, 0.0, 6)?, Some(2));
+/// // With the rotors stopped ∂(w²)/∂w = 0: no derivative depends on u at this point.
+/// assert_eq!(relative_degree(&quad, &floor, &x, &[0.0, 0.0], 0.0, 6)?, None);
+/// # Ok::<(), dcbf_core::hocbf::HocbfError>(())
+/// ```
 pub fn relative_degree<Sys: ControlSystem, B: Barrier>(
     system: &Sys,
     barrier: &B,

@@ -5,9 +5,11 @@
 //! flow (Taylor polynomials).
 
 mod bicycle;
+mod quadrotor;
 mod unicycle;
 
 pub use bicycle::Bicycle;
+pub use quadrotor::PlanarQuadrotor;
 pub use unicycle::SteeredUnicycle;
 
 use crate::real::Real;

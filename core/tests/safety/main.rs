@@ -11,4 +11,5 @@ mod lidar;
 mod nmpc;
 mod policy;
 mod qp;
+mod quadrotor;
 mod simulator;
