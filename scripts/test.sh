@@ -27,7 +27,7 @@ rm -rf target/wheels
 "${venv}/bin/pip" install --quiet --disable-pip-version-check --force-reinstall --no-deps target/wheels/dcbf-*.whl
 # The trainer runs a model exported from PyTorch (a debug build: its dependencies are warm).
 cargo build --quiet -p dcbf-trainer --bin trainer
-DCBF_TRAINER=target/debug/trainer "${venv}/bin/python" -m pytest -q python/tests
+DCBF_TRAINER=target/debug/trainer "${venv}/bin/python" -m pytest -q -p no:cacheprovider python/tests
 
 step "wasm32 build of dcbf-core and dcbf-web"
 cargo build --release --target wasm32-unknown-unknown -p dcbf-core -p dcbf-web

@@ -29,6 +29,34 @@ pub struct Sample {
     pub active: u32,
 }
 
+impl Sample {
+    /// The names of [`Self::row`]'s entries: the ten columns of every episode CSV, then the
+    /// items' `b`, the relaxation flag (1 or 0) and its slack.
+    pub const COLUMNS: [&'static str; 13] = [
+        "t", "px", "py", "theta", "v", "delta", "a", "obs_x", "obs_y", "b", "b_items", "relaxed",
+        "slack",
+    ];
+
+    /// The sample as numbers, in [`Self::COLUMNS`] order.
+    pub fn row(&self) -> [f64; 13] {
+        [
+            self.t,
+            self.x[0],
+            self.x[1],
+            self.x[2],
+            self.x[3],
+            self.u[0],
+            self.u[1],
+            self.obstacle[0],
+            self.obstacle[1],
+            self.b,
+            self.b_items,
+            f64::from(u8::from(self.relaxed)),
+            self.slack,
+        ]
+    }
+}
+
 /// What one episode did.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeMetrics {

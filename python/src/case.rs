@@ -5,6 +5,7 @@ use crate::error;
 use dcbf_core::filter::DcbfFilter;
 use dcbf_core::hocbf::{BarrierMode, BicycleItems};
 use dcbf_core::lidar::LidarConfig;
+use dcbf_core::metrics::Sample;
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::policy::{Kind, ModelConfig, Policy};
 use dcbf_core::prelude::{CaseStudy, Method};
@@ -156,22 +157,8 @@ fn scenarios(count: usize, seed: u64, barrier: &str, feasibility: bool) -> PyRes
     Ok(scenarios_to_json(&found))
 }
 
-/// Columns of [`Simulation::samples`].
-const SAMPLE_COLUMNS: [&str; 13] = [
-    "t",
-    "px",
-    "py",
-    "theta",
-    "v",
-    "delta",
-    "a",
-    "obstacle_x",
-    "obstacle_y",
-    "b",
-    "b_items",
-    "relaxed",
-    "slack",
-];
+/// Columns of [`Simulation::samples`]: the core's sample row.
+const SAMPLE_COLUMNS: [&str; 13] = Sample::COLUMNS;
 
 /// One closed-loop episode of the case study.
 #[pyclass(module = "dcbf._dcbf", unsendable)]
@@ -297,26 +284,7 @@ impl Simulation {
     /// Every audited 0.01 s sample so far, one row each, columns `SAMPLE_COLUMNS`.
     fn samples<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let s = self.inner.samples();
-        let rows: Vec<f64> = s
-            .iter()
-            .flat_map(|s| {
-                [
-                    s.t,
-                    s.x[0],
-                    s.x[1],
-                    s.x[2],
-                    s.x[3],
-                    s.u[0],
-                    s.u[1],
-                    s.obstacle[0],
-                    s.obstacle[1],
-                    s.b,
-                    s.b_items,
-                    f64::from(u8::from(s.relaxed)),
-                    s.slack,
-                ]
-            })
-            .collect();
+        let rows: Vec<f64> = s.iter().flat_map(|s| s.row()).collect();
         rows.into_pyarray(py)
             .reshape([s.len(), SAMPLE_COLUMNS.len()])
     }

@@ -71,7 +71,7 @@ def test_the_shipped_model_drives_deterministically_with_noise():
     entry = dcbf.scenarios(1, seed=11)[0]
     a = dcbf.Simulation(entry, model, noise=0.4)
     ma = a.run()
-    b = dcbf.Simulation(entry, model, noise=0.4)
+    b = dcbf.Simulation(entry, SHIPPED / "dcbf", noise=0.4)  # a model folder's path does too
     b.run()
     assert np.array_equal(a.samples(), b.samples())
     assert ma["min_b"] >= -1e-3 and ma["relaxed_samples"] == 0

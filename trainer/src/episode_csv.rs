@@ -64,6 +64,8 @@ fn the_column_indices_are_the_header_order() {
     for (i, name) in named {
         assert_eq!(COLUMNS[i], name);
     }
+    // The CSV's columns are the first of a sample's row (Row::from_sample takes them).
+    assert_eq!(COLUMNS[..], Sample::COLUMNS[..COLUMNS.len()]);
 }
 
 /// The header line of a CSV of `barrier` mode.
@@ -87,18 +89,7 @@ impl Row {
     /// The row of a sample in a CSV of `barrier` mode.
     pub fn from_sample(s: &Sample, barrier: BarrierMode) -> Self {
         Self {
-            values: [
-                s.t,
-                s.x[0],
-                s.x[1],
-                s.x[2],
-                s.x[3],
-                s.u[0],
-                s.u[1],
-                s.obstacle[0],
-                s.obstacle[1],
-                s.b,
-            ],
+            values: std::array::from_fn(|i| s.row()[i]),
             b_footprint: (barrier == BarrierMode::Footprint).then_some(s.b_items),
         }
     }
