@@ -139,3 +139,33 @@ def test_bad_input_is_a_clear_error(args, message):
 def test_a_non_positive_weight_names_its_problem_in_the_batch():
     with pytest.raises(dcbf.DcbfError, match="problem 1 of the batch"):
         dcbf.qp.solve(np.zeros((2, 2)), [[1.0, 0.0]], [0.5], weights=[[1.0, 1.0], [1.0, 0.0]])
+
+
+def test_a_batch_is_solved_with_the_gil_released():
+    # Another Python thread keeps running while a long batch is solved: the longest pause between
+    # its iterations is a small part of the solve (holding the GIL, it would be all of it).
+    import threading
+    import time
+
+    rng = np.random.default_rng(4)
+    b = 200_000
+    y = rng.normal(size=(b, 2))
+    G = np.ascontiguousarray(np.broadcast_to(rng.normal(size=(5, 2)), (b, 5, 2)))
+    h = np.ones((b, 5))
+    w = np.ones((b, 2))
+    hard = np.zeros((b, 5), dtype=bool)
+    took = []
+
+    def solve():
+        t0 = time.perf_counter()
+        dcbf._dcbf.qp_solve(y, G, h, w, hard)
+        took.append(time.perf_counter() - t0)
+
+    worker = threading.Thread(target=solve)
+    last, longest = time.perf_counter(), 0.0
+    worker.start()
+    while worker.is_alive():
+        now = time.perf_counter()
+        longest, last = max(longest, now - last), now
+    worker.join()
+    assert took and longest < 0.5 * took[0], (longest, took)
