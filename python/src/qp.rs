@@ -188,7 +188,7 @@ fn qp_solve<'py>(
     ))
 }
 
-/// The backward pass at the solutions `(ŷ, λ, active, relaxed, slack)` that [`qp_solve`]
+/// The backward pass at the solutions `(ŷ, λ, active, slack)` that [`qp_solve`]
 /// returned, for `grad = ∂L/∂ŷ (B, n)`: `(∂L/∂y (B, n), ∂L/∂G (B, r, n), ∂L/∂h (B, r),
 /// ∂L/∂w (B, n))`.
 #[pyfunction]
