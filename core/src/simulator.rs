@@ -8,11 +8,11 @@
 
 use crate::barrier::{Barrier, DiskBarrier};
 use crate::closed_loop::{EpisodeError, Synthesized};
-use crate::config::CaseStudy;
+use crate::config::{CaseStudy, ConfigError};
 use crate::filter::{DcbfFilter, QpView};
 use crate::geometry::Rect;
 use crate::hocbf::BicycleItems;
-use crate::integrator::{IntegrateError, Integrator, Method, Stats};
+use crate::integrator::{Integrator, Method, Stats};
 use crate::lidar::{Lidar, LidarConfig, LidarError};
 use crate::metrics::{EgoShape, EpisodeMetrics, Sample};
 use crate::nmpc::{Nmpc, NmpcConfig, NmpcError, NmpcStatus};
@@ -35,18 +35,21 @@ pub enum SimError {
     /// Inconsistent configuration.
     #[error("configuration: {0}")]
     Config(String),
+    /// A case-study number out of range.
+    #[error("{0}")]
+    Case(#[from] ConfigError),
     /// Bad LiDAR configuration or scene.
     #[error("LiDAR: {0}")]
-    Lidar(LidarError),
+    Lidar(#[from] LidarError),
     /// The policy rejected its input.
     #[error("policy: {0}")]
-    Policy(PolicyError),
+    Policy(#[from] PolicyError),
     /// The episode failed.
     #[error("{0}")]
-    Episode(EpisodeError),
+    Episode(#[from] EpisodeError),
     /// The NMPC expert rejected its input.
     #[error("NMPC: {0}")]
-    Nmpc(NmpcError),
+    Nmpc(#[from] NmpcError),
     /// The episode already ran all its periods.
     #[error("the episode is over ({0} periods)")]
     Finished(usize),
@@ -202,14 +205,12 @@ impl Simulation {
         scenario: &Scenario,
         reference: ReferenceSpec,
     ) -> Result<Self, SimError> {
-        cfg.case
-            .validate()
-            .map_err(|e| SimError::Config(e.to_string()))?;
-        let lidar = Lidar::new(cfg.lidar.clone()).map_err(SimError::Lidar)?;
+        cfg.case.validate()?;
+        let lidar = Lidar::new(cfg.lidar.clone())?;
         let integrator = cfg
             .safety
             .integrator(cfg.method)
-            .map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
+            .map_err(EpisodeError::from)?;
         let obstacles = scenario.obstacles();
         let cs = &cfg.case;
         let mut filter = cs.safety_filter(&cfg.safety, &obstacles);
@@ -251,9 +252,7 @@ impl Simulation {
             }),
         };
         let nmpc = match &cfg.controller {
-            Controller::Nmpc(c) => Some(Box::new(
-                Nmpc::new(c.clone(), cfg.case.clone()).map_err(SimError::Nmpc)?,
-            )),
+            Controller::Nmpc(c) => Some(Box::new(Nmpc::new(c.clone(), cfg.case.clone())?)),
             _ => None,
         };
         let reference = if nmpc.is_some() {
@@ -308,14 +307,11 @@ impl Simulation {
         let pose = [self.z[0], self.z[1], self.z[2]];
         let rects = self.obstacle_rects(t);
         self.lidar
-            .scan_noisy(pose, &rects, &mut self.noise, &mut self.scan)
-            .map_err(SimError::Lidar)?;
+            .scan_noisy(pose, &rects, &mut self.noise, &mut self.scan)?;
         if let SimReference::Policy(p) = &mut self.reference {
             self.prefix.clear();
             self.prefix.extend(self.scan.iter().map(|&d| d as f32));
-            p.policy
-                .set_prefix(&self.prefix)
-                .map_err(SimError::Policy)?;
+            p.policy.set_prefix(&self.prefix)?;
         }
         self.observed = true;
         Ok(())
@@ -385,9 +381,7 @@ impl Simulation {
         }
         if let Some(nmpc) = self.nmpc.as_deref_mut() {
             let x = [self.z[0], self.z[1], self.z[2], self.z[3]];
-            let step = nmpc
-                .solve(x, [self.z[4], self.z[5]], &self.obstacles, t0)
-                .map_err(SimError::Nmpc)?;
+            let step = nmpc.solve(x, [self.z[4], self.z[5]], &self.obstacles, t0)?;
             self.fallbacks += usize::from(matches!(step.status, NmpcStatus::Fallback { .. }));
             self.z[4] = step.u[0];
             self.z[5] = step.u[1];
@@ -419,11 +413,10 @@ impl Simulation {
         }
         if let SimReference::Policy(p) = &mut self.reference {
             if let Some(e) = p.error.take() {
-                return Err(SimError::Policy(e));
+                return Err(e.into());
             }
         }
-        self.stats +=
-            result.map_err(|e: IntegrateError| SimError::Episode(EpisodeError::Integrate(e)))?;
+        self.stats += result.map_err(EpisodeError::from)?;
         self.period += 1;
         self.observed = false;
         Ok(())
@@ -708,8 +701,7 @@ impl Simulation {
         let lidar = Lidar::new(LidarConfig {
             noise,
             ..self.cfg.lidar.clone()
-        })
-        .map_err(SimError::Lidar)?;
+        })?;
         self.cfg.lidar.noise = noise;
         self.lidar = lidar;
         self.observe()
@@ -721,7 +713,7 @@ impl Simulation {
             .cfg
             .safety
             .integrator(method)
-            .map_err(|e| SimError::Episode(EpisodeError::Integrate(e)))?;
+            .map_err(EpisodeError::from)?;
         self.cfg.method = method;
         Ok(())
     }
