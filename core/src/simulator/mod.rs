@@ -1,0 +1,409 @@
+//! The closed-loop simulator of the synthesized model `z = (x, u)` with a LiDAR observation.
+//!
+//! Each 0.1 s period: cast the LiDAR (with the seeded noise) at the period's start and hold it;
+//! integrate `ẋ = h(x, u)`, `u̇ = y` (neural ODE) or `u̇ = BarrierNet(x, u, y)` (dCBF) over the
+//! period, the obstacles moving continuously inside the integrator; record every 0.01 s the
+//! state, `b`, and the filter's QP status, slack and active rows at that state. Time per step is
+//! the caller's to measure (core has no clock).
+//!
+//! This module steps episodes; `reference` dispatches where `y` comes from (a [`ReferenceSpec`]),
+//! `audit` audits each sample (the QP solved afresh at the sampled state, its view kept on
+//! request), `live` holds the changes an interactive caller makes between periods.
+
+use crate::barrier::{Barrier, DiskBarrier};
+use crate::closed_loop::{EpisodeError, Synthesized};
+use crate::config::{CaseStudy, ConfigError};
+use crate::filter::{DcbfFilter, QpView};
+use crate::geometry::Rect;
+use crate::hocbf::BicycleItems;
+use crate::integrator::{Integrator, Method, Stats};
+use crate::lidar::{Lidar, LidarConfig, LidarError};
+use crate::metrics::{EgoShape, EpisodeMetrics, Sample};
+use crate::nmpc::{Nmpc, NmpcConfig, NmpcError, NmpcStatus};
+use crate::obstacle::Obstacle;
+use crate::policy::{Policy, PolicyError};
+use crate::qp::QpStatus;
+use crate::reference::{
+    AdversarialReference, DriverReference, RandomReference, Reference, SaturatingReference,
+    ZeroReference,
+};
+use crate::rng::SimRng;
+use crate::safety::Safety;
+use crate::scenario::Scenario;
+use reference::SimReference;
+use std::collections::VecDeque;
+use thiserror::Error;
+
+/// Why a simulation could not be built or stepped.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SimError {
+    /// Inconsistent configuration.
+    #[error("configuration: {0}")]
+    Config(String),
+    /// A case-study number out of range.
+    #[error("{0}")]
+    Case(#[from] ConfigError),
+    /// Bad LiDAR configuration or scene.
+    #[error("LiDAR: {0}")]
+    Lidar(#[from] LidarError),
+    /// The policy rejected its input.
+    #[error("policy: {0}")]
+    Policy(#[from] PolicyError),
+    /// The episode failed.
+    #[error("{0}")]
+    Episode(#[from] EpisodeError),
+    /// The NMPC expert rejected its input.
+    #[error("NMPC: {0}")]
+    Nmpc(#[from] NmpcError),
+    /// The episode already ran all its periods.
+    #[error("the episode is over ({0} periods)")]
+    Finished(usize),
+}
+
+/// What drives the controls.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Controller {
+    /// The plain neural ODE `u̇ = y` (no QP).
+    NeuralOde,
+    /// The dCBF model `u̇ = BarrierNet(x, u, y)`.
+    Dcbf,
+    /// The NMPC expert: `u` piecewise constant, solved at the start of each period (`u̇ = 0`
+    /// inside it); the reference is ignored.
+    Nmpc(NmpcConfig),
+}
+
+/// What produces the reference `y`.
+#[derive(Debug)]
+pub enum ReferenceSpec {
+    /// A trained policy `y = πθ(I, u, θ, v)` (and `ϑp` from its head, if it has one).
+    Policy(Box<Policy>),
+    /// Full authority toward the obstacle.
+    Adversarial,
+    /// Seeded noise, held over each period (the scenario's seed).
+    Random,
+    /// Full steering to one side (`+1` left, `−1` right) and full throttle.
+    Saturating(f64),
+    /// `y = 0`.
+    Zero,
+    /// A person's commands, changed between periods with [`Simulation::drive`] (see
+    /// [`DriverReference`]); nothing commanded at the start.
+    Driver,
+    /// An outside controller's rate `y`, set between periods with [`Simulation::drive`] and held
+    /// over the period (a zero-order hold: `0` is `y = 0`, not a return toward rest); `y = 0`
+    /// at the start.
+    Held,
+}
+
+/// The simulation's settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimConfig {
+    /// The case study's numbers.
+    pub case: CaseStudy,
+    /// The LiDAR, with its noise level.
+    pub lidar: LidarConfig,
+    /// The integrator.
+    pub method: Method,
+    /// Neural ODE or dCBF.
+    pub controller: Controller,
+    /// The dCBF's barrier mode and feasibility layer.
+    pub safety: Safety,
+}
+
+/// One closed-loop episode, stepped period by period.
+#[derive(Debug)]
+pub struct Simulation {
+    cfg: SimConfig,
+    obstacles: Vec<Obstacle>,
+    filter: DcbfFilter<BicycleItems>,
+    integrator: Integrator,
+    lidar: Lidar,
+    reference: SimReference,
+    noise: SimRng,
+    z: Vec<f64>,
+    period: usize,
+    scan: Vec<f64>,
+    prefix: Vec<f32>,
+    samples: Vec<Sample>,
+    raw: Vec<(f64, [f64; 6])>,
+    relaxed_evals: usize,
+    stats: Stats,
+    observed: bool,
+    nmpc: Option<Box<Nmpc>>,
+    fallbacks: usize,
+    /// The filter's QP at the last audited samples, with their times (see
+    /// [`Simulation::keep_qp_views`]).
+    views: VecDeque<(f64, QpView)>,
+    views_kept: usize,
+}
+
+impl Simulation {
+    /// An episode from `scenario` (its obstacle, initial state and seed).
+    pub fn new(
+        cfg: SimConfig,
+        scenario: &Scenario,
+        reference: ReferenceSpec,
+    ) -> Result<Self, SimError> {
+        cfg.case.validate()?;
+        let lidar = Lidar::new(cfg.lidar.clone())?;
+        let integrator = cfg
+            .safety
+            .integrator(cfg.method)
+            .map_err(EpisodeError::from)?;
+        let obstacles = scenario.obstacles();
+        let cs = &cfg.case;
+        let mut filter = cs.safety_filter(&cfg.safety, &obstacles);
+        let reference = SimReference::new(reference, &cfg, scenario, &mut filter)?;
+        let nmpc = match &cfg.controller {
+            Controller::Nmpc(c) => Some(Box::new(Nmpc::new(c.clone(), cfg.case.clone())?)),
+            _ => None,
+        };
+        let reference = if nmpc.is_some() {
+            SimReference::Zero(ZeroReference)
+        } else {
+            reference
+        };
+        let z = scenario
+            .start
+            .x
+            .iter()
+            .chain(&scenario.start.u)
+            .copied()
+            .collect();
+        let mut sim = Self {
+            scan: vec![0.0; cfg.lidar.rays],
+            prefix: Vec::with_capacity(cfg.lidar.rays),
+            cfg,
+            obstacles,
+            filter,
+            integrator,
+            lidar,
+            reference,
+            noise: SimRng::new(scenario.seed),
+            z,
+            period: 0,
+            samples: Vec::new(),
+            raw: Vec::new(),
+            relaxed_evals: 0,
+            stats: Stats::default(),
+            observed: false,
+            nmpc,
+            fallbacks: 0,
+            views: VecDeque::new(),
+            views_kept: 0,
+        };
+        sim.observe()?;
+        let z0: [f64; 6] = std::array::from_fn(|i| sim.z[i]);
+        sim.raw.push((0.0, z0));
+        sim.record()?;
+        Ok(sim)
+    }
+
+    /// The obstacles' rectangles at time `t`.
+    pub fn obstacle_rects(&self, t: f64) -> Vec<Rect> {
+        rects_at(&self.obstacles, t)
+    }
+
+    /// Casts the LiDAR at the current state and hands it to the policy.
+    fn observe(&mut self) -> Result<(), SimError> {
+        let t = self.time();
+        let pose = [self.z[0], self.z[1], self.z[2]];
+        let rects = self.obstacle_rects(t);
+        self.lidar
+            .scan_noisy(pose, &rects, &mut self.noise, &mut self.scan)?;
+        if let SimReference::Policy(p) = &mut self.reference {
+            self.prefix.clear();
+            self.prefix.extend(self.scan.iter().map(|&d| d as f32));
+            p.policy.set_prefix(&self.prefix)?;
+        }
+        self.observed = true;
+        Ok(())
+    }
+
+    /// Current time, s.
+    pub fn time(&self) -> f64 {
+        self.period as f64 * self.cfg.case.dt
+    }
+
+    /// Periods run so far.
+    pub fn period(&self) -> usize {
+        self.period
+    }
+
+    /// Whether every period of the episode has run.
+    pub fn done(&self) -> bool {
+        self.period >= self.cfg.case.periods
+    }
+
+    /// `z = (px, py, θ, v, δ, a)`.
+    pub fn state(&self) -> &[f64] {
+        &self.z
+    }
+
+    /// The LiDAR scan held over the current period.
+    pub fn scan(&self) -> &[f64] {
+        &self.scan
+    }
+
+    /// The samples recorded so far (every `sample_dt`, from `t = 0`).
+    pub fn samples(&self) -> &[Sample] {
+        &self.samples
+    }
+
+    /// Integrator statistics so far.
+    pub fn stats(&self) -> Stats {
+        self.stats
+    }
+
+    /// Runs one control period and records its samples: [`Self::advance`] then
+    /// [`Self::record`].
+    pub fn step(&mut self) -> Result<(), SimError> {
+        self.advance()?;
+        self.record()
+    }
+
+    /// The control work of one period, which is what a time per step measures: the observation
+    /// (LiDAR cast, held) and the integration over the period. Its samples stay pending until
+    /// [`Self::record`].
+    pub fn advance(&mut self) -> Result<(), SimError> {
+        if self.done() {
+            return Err(SimError::Finished(self.cfg.case.periods));
+        }
+        if !self.observed {
+            self.observe()?;
+        }
+        let (t0, t1) = (self.time(), (self.period + 1) as f64 * self.cfg.case.dt);
+        {
+            let (x, u) = self.z.split_at(4);
+            self.reference.begin_period(t0, x, u);
+            if self.cfg.controller == Controller::Dcbf {
+                self.filter
+                    .begin_period(x, u, t0)
+                    .map_err(|error| SimError::Episode(EpisodeError::Filter { t: t0, error }))?;
+            }
+        }
+        if let Some(nmpc) = self.nmpc.as_deref_mut() {
+            let x = [self.z[0], self.z[1], self.z[2], self.z[3]];
+            let step = nmpc.solve(x, [self.z[4], self.z[5]], &self.obstacles, t0)?;
+            self.fallbacks += usize::from(matches!(step.status, NmpcStatus::Fallback { .. }));
+            self.z[4] = step.u[0];
+            self.z[5] = step.u[1];
+        }
+        let bicycle = self.cfg.case.bicycle();
+        let filter = match self.cfg.controller {
+            Controller::Dcbf => Some(&mut self.filter),
+            _ => None,
+        };
+        let mut model = Synthesized::new(&bicycle, filter, &mut self.reference);
+        let raw = &mut self.raw;
+        let result = self.integrator.integrate(
+            &mut model,
+            t0,
+            t1,
+            &mut self.z,
+            Some(self.cfg.case.sample_dt),
+            &mut |t, z| {
+                if t > t0 {
+                    raw.push((t, std::array::from_fn(|i| z[i])));
+                }
+            },
+        );
+        let relaxed = model.relaxed_evals;
+        let model_error = model.error.take();
+        self.relaxed_evals += relaxed;
+        if let Some((t, error)) = model_error {
+            return Err(SimError::Episode(EpisodeError::Filter { t, error }));
+        }
+        if let SimReference::Policy(p) = &mut self.reference {
+            if let Some(e) = p.error.take() {
+                return Err(e.into());
+            }
+        }
+        self.stats += result.map_err(EpisodeError::from)?;
+        self.period += 1;
+        self.observed = false;
+        Ok(())
+    }
+
+    /// The dCBF's safety filter (its rows, last QP and feasibility layer).
+    pub fn filter(&self) -> &DcbfFilter<BicycleItems> {
+        &self.filter
+    }
+
+    /// NMPC steps that fell back to the shifted previous plan.
+    pub fn fallbacks(&self) -> usize {
+        self.fallbacks
+    }
+
+    /// The episode's metrics so far; `step_times` are the caller's measurements (s).
+    pub fn metrics(&self, step_times: &[f64]) -> EpisodeMetrics {
+        let cs = &self.cfg.case;
+        let bounds = cs.bounds();
+        let mut m = EpisodeMetrics::from_samples(
+            &self.samples,
+            EgoShape {
+                length: cs.ego_length,
+                width: cs.ego_width,
+            },
+            |t| rects_at(&self.obstacles, t),
+            cs.obstacle_length,
+            |u| bounds.violation(u),
+            self.relaxed_evals,
+            step_times,
+        );
+        m.fallbacks = self.fallbacks;
+        m.relaxed_steps = self.stats.inadmissible;
+        m.uncertified_periods = self
+            .filter
+            .feasibility
+            .as_ref()
+            .map_or(0, |f| f.uncertified_periods);
+        m.min_certificate = self
+            .filter
+            .feasibility
+            .as_ref()
+            .map(|f| f.lowest_score)
+            .filter(|s| s.is_finite());
+        m
+    }
+
+    /// Runs every remaining period.
+    pub fn run(&mut self) -> Result<(), SimError> {
+        while !self.done() {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// The preceding vehicles (the scenario's first one first), as they move now.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// The LiDAR (its configuration and ray directions, e.g. for [`Lidar::endpoint`]).
+    pub fn lidar(&self) -> &Lidar {
+        &self.lidar
+    }
+}
+
+fn rects_at(obstacles: &[Obstacle], t: f64) -> Vec<Rect> {
+    obstacles
+        .iter()
+        .map(|o| {
+            let (cx, cy) = o.centre_at(t);
+            Rect {
+                cx,
+                cy,
+                heading: 0.0,
+                length: o.length,
+                width: o.width,
+            }
+        })
+        .collect()
+}
+
+mod audit;
+mod live;
+mod reference;
+
+#[cfg(test)]
+mod tests;

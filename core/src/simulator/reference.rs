@@ -1,0 +1,120 @@
+//! Where `y` comes from in an episode: the references a [`ReferenceSpec`] names, dispatched.
+
+use super::*;
+
+/// A trained policy as a reference: the LiDAR block of its input is held over the period.
+#[derive(Clone, Debug)]
+pub(super) struct PolicyReference {
+    pub(super) policy: Box<Policy>,
+    pub(super) theta_p: Option<f64>,
+    /// A `ϑp` that replaces the head's (see [`Simulation::set_theta_p`]).
+    pub(super) fixed_theta_p: Option<f64>,
+    pub(super) error: Option<PolicyError>,
+}
+
+#[derive(Clone, Debug)]
+pub(super) enum SimReference {
+    Policy(PolicyReference),
+    Adversarial(AdversarialReference),
+    Random(Box<RandomReference>),
+    Saturating(SaturatingReference),
+    Zero(ZeroReference),
+    Driver(DriverReference),
+}
+
+impl Reference for SimReference {
+    fn begin_period(&mut self, t: f64, x: &[f64], u: &[f64]) {
+        match self {
+            Self::Policy(_) => {}
+            Self::Adversarial(r) => r.begin_period(t, x, u),
+            Self::Random(r) => r.begin_period(t, x, u),
+            Self::Saturating(r) => r.begin_period(t, x, u),
+            Self::Zero(r) => r.begin_period(t, x, u),
+            Self::Driver(r) => r.begin_period(t, x, u),
+        }
+    }
+
+    fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        match self {
+            Self::Policy(p) => {
+                let rest = [u[0] as f32, u[1] as f32, x[2] as f32, x[3] as f32];
+                match p.policy.forward_with_prefix(&rest) {
+                    Ok(o) => {
+                        out[0] = f64::from(o.y[0]);
+                        out[1] = f64::from(o.y[1]);
+                        p.theta_p = Some(f64::from(o.theta_p));
+                    }
+                    Err(e) => {
+                        p.error.get_or_insert(e);
+                        out.fill(f64::NAN);
+                    }
+                }
+            }
+            Self::Adversarial(r) => r.y(t, x, u, out),
+            Self::Random(r) => r.y(t, x, u, out),
+            Self::Saturating(r) => r.y(t, x, u, out),
+            Self::Zero(r) => r.y(t, x, u, out),
+            Self::Driver(r) => r.y(t, x, u, out),
+        }
+    }
+
+    fn theta_p(&self) -> Option<f64> {
+        match self {
+            Self::Policy(p) => p.fixed_theta_p.or(p.theta_p),
+            _ => None,
+        }
+    }
+}
+
+/// Offsets the reference's stream from the noise's, so both come from the scenario's one seed.
+const REFERENCE_STREAM: u64 = 0x9E37_79B9_7F4A_7C15;
+
+impl SimReference {
+    /// The reference `spec` names, for an episode of `cfg` from `scenario`; a policy sets the
+    /// filter's class-K gains to its own.
+    pub(super) fn new(
+        spec: ReferenceSpec,
+        cfg: &SimConfig,
+        scenario: &Scenario,
+        filter: &mut DcbfFilter<BicycleItems>,
+    ) -> Result<Self, SimError> {
+        let cs = &cfg.case;
+        Ok(match spec {
+            ReferenceSpec::Policy(policy) => {
+                let want = cfg.lidar.rays + 4;
+                if policy.input_dim() != want {
+                    return Err(SimError::Config(format!(
+                            "the policy takes {} inputs but the LiDAR gives {} rays + 4 state inputs = {want}",
+                            policy.input_dim(),
+                            cfg.lidar.rays
+                        )));
+                }
+                filter.params.p = policy.config().gains.p.to_vec();
+                SimReference::Policy(PolicyReference {
+                    policy,
+                    theta_p: None,
+                    fixed_theta_p: None,
+                    error: None,
+                })
+            }
+            ReferenceSpec::Adversarial => SimReference::Adversarial(AdversarialReference::new(
+                scenario.start.obstacle,
+                [cs.delta_max, cs.accel_max],
+            )),
+            ReferenceSpec::Random => SimReference::Random(Box::new(RandomReference::new(
+                scenario.seed ^ REFERENCE_STREAM,
+                vec![2.0, 10.0],
+            ))),
+            ReferenceSpec::Saturating(side) => SimReference::Saturating(SaturatingReference::new(
+                side,
+                [cs.delta_max, cs.accel_max],
+            )),
+            ReferenceSpec::Zero => SimReference::Zero(ZeroReference),
+            ReferenceSpec::Driver => SimReference::Driver(DriverReference::default()),
+            ReferenceSpec::Held => SimReference::Driver(DriverReference {
+                centring: 0.0,
+                ..DriverReference::default()
+            }),
+        })
+    }
+}
