@@ -169,8 +169,9 @@ pub struct Simulation {
 
 #[pymethods]
 impl Simulation {
-    /// `scenario`: one scenario entry as JSON text; `reference`: "adversarial", "random",
-    /// "zero", "saturating-left", "saturating-right" or "held" (set by `drive`), or a [`Model`];
+    /// `scenario`: one scenario entry as JSON text; `reference`: one of `ReferenceSpec::NAMED`
+    /// ("adversarial", "random", "saturate-left", "saturate-right", "zero"), "held" (set by
+    /// `drive`), or a [`Model`];
     /// `controller`: "dcbf", "node" or "nmpc".
     #[new]
     #[pyo3(signature = (scenario, reference, *, controller="dcbf", method="dopri5", noise=0.0, barrier="disk", feasibility=true))]
@@ -193,17 +194,13 @@ impl Simulation {
                 .extract()
                 .map_err(|_| error("reference: expected a name or a Model (dcbf.load_model)"))?;
             match name.as_str() {
-                "adversarial" => ReferenceSpec::Adversarial,
-                "random" => ReferenceSpec::Random,
-                "zero" => ReferenceSpec::Zero,
-                "saturating-left" => ReferenceSpec::Saturating(1.0),
-                "saturating-right" => ReferenceSpec::Saturating(-1.0),
                 "held" => ReferenceSpec::Held,
-                other => {
-                    return Err(error(format!(
-                        "reference '{other}': expected adversarial, random, zero, saturating-left, saturating-right, held or a Model"
-                    )))
-                }
+                other => ReferenceSpec::named(other).ok_or_else(|| {
+                    error(format!(
+                        "reference '{other}': expected one of {}, held, or a Model",
+                        ReferenceSpec::NAMED.join(", ")
+                    ))
+                })?,
             }
         };
         // A model's gains define its start set; the case study's otherwise.

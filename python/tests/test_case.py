@@ -17,7 +17,7 @@ def test_the_guarantee_holds_from_sampled_starts_under_hostile_references():
     # Starts drawn inside the start set; references with full authority toward the vehicle, full
     # steering to a side, and seeded noise: b ≥ 0 at every 0.01 s sample, no relaxed QP.
     for entry in dcbf.scenarios(4, seed=5):
-        for reference in ("adversarial", "saturating-left", "saturating-right", "random"):
+        for reference in ("adversarial", "saturate-left", "saturate-right", "random"):
             sim = dcbf.Simulation(entry, reference, method="rk4x10")
             m = sim.run()
             assert m["min_b"] >= -1e-3, (entry, reference, m)

@@ -426,3 +426,12 @@ fn run_with_notes(
     )?;
     Ok(())
 }
+
+#[cfg(test)]
+#[test]
+fn the_cli_spells_the_references_as_core_does() {
+    for name in dcbf_core::simulator::ReferenceSpec::NAMED {
+        let arg: ReferenceArg = name.parse().unwrap();
+        assert_eq!(arg.to_string(), name);
+    }
+}

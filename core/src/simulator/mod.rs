@@ -94,6 +94,30 @@ pub enum ReferenceSpec {
     Held,
 }
 
+impl ReferenceSpec {
+    /// The names of the built-in references that need nothing but the scenario, as the CLI and
+    /// the Python package spell them.
+    pub const NAMED: [&'static str; 5] = [
+        "adversarial",
+        "random",
+        "saturate-left",
+        "saturate-right",
+        "zero",
+    ];
+
+    /// The built-in reference called `name` (one of [`Self::NAMED`]).
+    pub fn named(name: &str) -> Option<Self> {
+        Some(match name {
+            "adversarial" => Self::Adversarial,
+            "random" => Self::Random,
+            "saturate-left" => Self::Saturating(1.0),
+            "saturate-right" => Self::Saturating(-1.0),
+            "zero" => Self::Zero,
+            _ => return None,
+        })
+    }
+}
+
 /// The simulation's settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {

@@ -377,3 +377,24 @@ fn noise_and_method_change_live() {
     s.step().unwrap();
     assert_eq!(s.samples().len(), 21);
 }
+
+#[test]
+fn every_named_reference_parses_and_nothing_else_does() {
+    for name in ReferenceSpec::NAMED {
+        assert!(ReferenceSpec::named(name).is_some(), "{name}");
+    }
+    assert!(matches!(
+        ReferenceSpec::named("saturate-right"),
+        Some(ReferenceSpec::Saturating(s)) if s == -1.0
+    ));
+    for bad in [
+        "",
+        "Adversarial",
+        "saturating-left",
+        "model:x",
+        "driver",
+        "held",
+    ] {
+        assert!(ReferenceSpec::named(bad).is_none(), "{bad}");
+    }
+}
