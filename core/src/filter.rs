@@ -93,6 +93,15 @@ impl ControlBounds {
         }
     }
 
+    /// Adds to `du` (one entry per control) what the bound rows' right-hand sides pass back to
+    /// `u`, given `dh` = `∂L/∂h` of the `2 · du.len()` rows [`Self::append_rows`] wrote:
+    /// `∂h/∂u_i = −k` for the upper row and `+k` for the lower one (`G` does not depend on `u`).
+    pub fn add_rhs_gradient(&self, dh: &[f64], du: &mut [f64]) {
+        for (i, d) in du.iter_mut().enumerate() {
+            *d += self.gain * (dh[2 * i + 1] - dh[2 * i]);
+        }
+    }
+
     /// How far `u` lies outside the box (0 inside).
     pub fn violation(&self, u: &[f64]) -> f64 {
         u.iter()
@@ -100,6 +109,36 @@ impl ControlBounds {
             .map(|(&v, (&lo, &hi))| (lo - v).max(v - hi).max(0.0))
             .fold(0.0, f64::max)
     }
+}
+
+/// Appends the rows every dCBF layer starts with, at `(x, u, t)`: per item `k` of `rows`, its
+/// dCBF row `a_k · ŷ + c_k ≥ 0` as `−a_k · ŷ ≤ c_k` ([`RowKind::Safety`]), written into
+/// `items[k]` too; then the bound rows of `bounds` ([`RowKind::Hard`]). The deployed filter
+/// ([`DcbfFilter::filter`]) and the trainer's BarrierNet layer both build their QP here.
+#[allow(clippy::too_many_arguments)]
+pub fn append_dcbf_and_bound_rows<R: RowSource>(
+    rows: &R,
+    params: &HocbfParams,
+    bounds: &ControlBounds,
+    x: &[f64],
+    u: &[f64],
+    t: f64,
+    items: &mut Vec<DcbfRow>,
+    g: &mut Vec<f64>,
+    h: &mut Vec<f64>,
+    kinds: &mut Vec<RowKind>,
+) -> Result<(), HocbfError> {
+    let nb = rows.n_rows();
+    items.resize(nb, DcbfRow::default());
+    for (k, row) in items.iter_mut().enumerate() {
+        rows.row(k, params, x, u, t, row)?;
+        g.extend(row.a.iter().map(|a| -a));
+        h.push(row.c);
+        kinds.push(RowKind::Safety);
+    }
+    bounds.append_rows(u, g, h);
+    kinds.extend((0..2 * u.len()).map(|_| RowKind::Hard));
+    Ok(())
 }
 
 /// The safety filter: dCBF rows plus control-bound rows (plus, with [`Self::feasibility`], the
@@ -121,7 +160,6 @@ pub struct DcbfFilter<R> {
     g: Vec<f64>,
     h: Vec<f64>,
     kinds: Vec<RowKind>,
-    row: DcbfRow,
     /// The dCBF rows of the last call (one per barrier).
     pub last_rows: Vec<DcbfRow>,
     /// The QP solution of the last call.
@@ -178,7 +216,6 @@ impl<R: RowSource> DcbfFilter<R> {
             g: Vec::new(),
             h: Vec::new(),
             kinds: Vec::new(),
-            row: DcbfRow::default(),
             last_rows: Vec::new(),
             solution: QpSolution::default(),
             feasibility: None,
@@ -259,26 +296,26 @@ impl<R: RowSource> DcbfFilter<R> {
                 "lower has {lower} and upper {upper} entries, expected {nu} (one per control)"
             )));
         }
-        let nb = self.rows.n_rows();
         self.g.clear();
         self.h.clear();
         self.kinds.clear();
-        self.last_rows.resize(nb, DcbfRow::default());
         self.row_params.clone_from(&self.params);
         if let Some(f) = &self.feasibility {
             let floor = f.config.certificate.theta_floor;
             self.row_params.theta_p = self.row_params.theta_p.max(floor);
         }
-        for k in 0..nb {
-            self.rows.row(k, &self.row_params, x, u, t, &mut self.row)?;
-            // a·ŷ + c ≥ 0  ⇔  −a·ŷ ≤ c
-            self.g.extend(self.row.a.iter().map(|a| -a));
-            self.h.push(self.row.c);
-            self.kinds.push(RowKind::Safety);
-            self.last_rows[k].clone_from(&self.row);
-        }
-        self.bounds.append_rows(&u[..nu], &mut self.g, &mut self.h);
-        self.kinds.extend((0..2 * nu).map(|_| RowKind::Hard));
+        append_dcbf_and_bound_rows(
+            &self.rows,
+            &self.row_params,
+            &self.bounds,
+            x,
+            &u[..nu],
+            t,
+            &mut self.last_rows,
+            &mut self.g,
+            &mut self.h,
+            &mut self.kinds,
+        )?;
         self.feasibility_rows = 0;
         let gains = self.gains();
         if let Some(f) = self.feasibility.as_mut() {

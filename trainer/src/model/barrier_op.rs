@@ -37,7 +37,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::feasibility::{BackupLaw, Certificate, FeasibilityConfig, Found, Gains};
-use dcbf_core::filter::{fall_back_keeping_barriers, FallbackRows};
+use dcbf_core::filter::{append_dcbf_and_bound_rows, fall_back_keeping_barriers, FallbackRows};
 use dcbf_core::hocbf::{BicycleItems, DcbfRow, DcbfRowGrad, HocbfParams, Item, RowSource};
 use dcbf_core::qp::{
     backward, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver, QpStatus, RowKind,
@@ -374,20 +374,23 @@ impl BarrierOp {
         }
         let s = self.unpack(problem)?;
         let n = s.source.n_rows();
-        out.rows.resize(n, DcbfRow::default());
         out.g.clear();
         out.h.clear();
         out.kinds.clear();
-        for k in 0..n {
-            s.source
-                .row(k, &s.params, &s.x, &s.u, s.t, &mut out.rows[k])
-                .map_err(|e| err(format!("barrier op: HOCBF chain: {e}")))?;
-            out.g.extend(out.rows[k].a.iter().map(|a| -a));
-            out.h.push(out.rows[k].c);
-            out.kinds.push(RowKind::Safety);
-        }
-        self.case.bounds().append_rows(&s.u, &mut out.g, &mut out.h);
-        out.kinds.extend([RowKind::Hard; 2 * NU]);
+        // The deployed filter's rows, assembled by the same code.
+        append_dcbf_and_bound_rows(
+            &s.source,
+            &s.params,
+            &self.case.bounds(),
+            &s.x,
+            &s.u,
+            s.t,
+            &mut out.rows,
+            &mut out.g,
+            &mut out.h,
+            &mut out.kinds,
+        )
+        .map_err(|e| err(format!("barrier op: HOCBF chain: {e}")))?;
         out.items.clone_from(&s.source.items);
         out.law = s.law;
         out.found.clear();
@@ -513,11 +516,10 @@ impl BarrierOp {
                 dp[j] += v;
             }
         }
-        // Bound rows: h = k(u_max,i − u_i) and k(u_i − u_min,i).
-        let kb = self.case.bounds().gain;
-        for i in 0..NU {
-            dp[col::DELTA + i] += kb * (qg.dh[n + 2 * i + 1] - qg.dh[n + 2 * i]);
-        }
+        // Bound rows: their right-hand sides depend on u.
+        self.case
+            .bounds()
+            .add_rhs_gradient(&qg.dh[n..n + 2 * NU], &mut dp[col::DELTA..col::DELTA + NU]);
         // Feasibility rows: G = −a_F, h = c_F, through the certificate's second derivatives.
         if let Some(law) = work.law {
             let cert = self.certificate(law, &work.items, &s.params);
