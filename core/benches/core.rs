@@ -1,7 +1,8 @@
 //! Benchmarks of the safety maths (release): the QP for 2 variables and 5 rows, one dCBF row with
 //! its gradients, one 0.1 s control period of the filtered bicycle with a fixed reference, one
 //! period of a random-weight network (the second period of an episode: it searches the backup
-//! library), and the mean period over whole episodes of the shipped dCBF model.
+//! library), the mean period over whole episodes of the shipped dCBF model, and the NMPC
+//! expert's mean step along closed-loop episodes with each QP solver.
 //!
 //! `cargo bench -p dcbf-core --bench core`
 
@@ -332,5 +333,60 @@ fn model_episode(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, qp, dcbf_row, period, model_period, model_episode);
+/// The NMPC expert (N = 20, default options) along two 100-period closed-loop episodes from
+/// default-sampler starts (the plant is the prediction model `F`), per QP solver: the mean
+/// solve time per step (`nmpc_timing` gives the distribution).
+fn nmpc_step(c: &mut Criterion) {
+    use dcbf_core::nmpc::{rk4_step, Nmpc, NmpcConfig, NmpcQpSolver};
+    use dcbf_core::sampler::StartSampler;
+    use std::time::{Duration, Instant};
+
+    let cs = CaseStudy::default();
+    let starts = StartSampler::default().sample_many(&cs, 7, 2);
+    let bicycle = cs.bicycle();
+    let mut group = c.benchmark_group("nmpc_step_mean");
+    group.sample_size(10);
+    for (name, qp_solver) in [
+        ("condensed", NmpcQpSolver::Condensed),
+        ("clarabel", NmpcQpSolver::Clarabel),
+    ] {
+        let config = NmpcConfig {
+            qp_solver,
+            ..NmpcConfig::default()
+        };
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                let (mut spent, mut steps) = (Duration::ZERO, 0u32);
+                for _ in 0..iters {
+                    for start in &starts {
+                        let mut nmpc = Nmpc::new(config.clone(), cs.clone()).unwrap();
+                        let (mut x, mut u) = (start.x, start.u);
+                        for k in 0..cs.periods {
+                            let t = k as f64 * cs.dt;
+                            let t0 = Instant::now();
+                            let step = nmpc.solve(x, u, &[start.obstacle], t).unwrap();
+                            spent += t0.elapsed();
+                            steps += 1;
+                            u = black_box(step.u);
+                            x = rk4_step(&bicycle, &x, &u, cs.dt);
+                        }
+                    }
+                }
+                // Criterion divides by `iters`; report one step.
+                spent * iters as u32 / steps
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    qp,
+    dcbf_row,
+    period,
+    model_period,
+    model_episode,
+    nmpc_step
+);
 criterion_main!(benches);

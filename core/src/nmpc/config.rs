@@ -58,6 +58,21 @@ impl NmpcWeights {
     }
 }
 
+/// The solver of the SQP's QP subproblems.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum NmpcQpSolver {
+    /// The states eliminated with the linearised dynamics (condensing) and the dense QP in the
+    /// `N·NU` control steps and the `N` slacks solved exactly by a dual active-set method
+    /// (Goldfarb–Idnani), which tries the rows active at the previous solve first; exact up to
+    /// rounding, so `qp_tolerance` is not used. Falls back to Clarabel for a QP it cannot solve
+    /// (counted by `Nmpc::condensed_fallbacks`).
+    #[default]
+    Condensed,
+    /// The sparse multiple-shooting QP solved by Clarabel's interior-point method to
+    /// `qp_tolerance` (the independent check).
+    Clarabel,
+}
+
 /// Shortest horizon accepted, periods.
 pub const MIN_HORIZON: usize = 5;
 /// Longest horizon accepted, periods.
@@ -106,16 +121,20 @@ pub struct NmpcConfig {
     /// SQP iterations per call (10), `≥ 1`; ignored with `rti`.
     pub max_iterations: usize,
     /// Convergence threshold on the accepted step's ∞-norm (1e-4). Measured on the validation
-    /// states: with 1e-4 and `qp_tolerance` 1e-5 the first control agrees with a solve converged
-    /// to 1e-9 within 4.4e-5 and the objective within 2.2e-7 relative, at 0.98 ms median per
-    /// step instead of 1.6 ms with 1e-6 / 1e-8.
+    /// states with Clarabel: with 1e-4 and `qp_tolerance` 1e-5 the first control agrees with a
+    /// solve converged to 1e-9 within 4.4e-5 and the objective within 2.2e-7 relative, at
+    /// 0.98 ms median per step instead of 1.6 ms with 1e-6 / 1e-8. With the condensed QP
+    /// (exact QP steps) the first control agrees within 1.7e-6 (`tests/nmpc.rs`).
     pub step_tolerance: f64,
     /// Convergence threshold on the largest dynamics defect ∞-norm, state units (1e-6).
     pub constraint_tolerance: f64,
-    /// Clarabel's gap and feasibility tolerances (1e-5; see `step_tolerance`).
+    /// Clarabel's gap and feasibility tolerances (1e-5; see `step_tolerance`); not used by the
+    /// condensed solver, which solves each QP exactly (up to rounding).
     pub qp_tolerance: f64,
     /// Real-time iteration: exactly one SQP iteration per call (false).
     pub rti: bool,
+    /// The QP solver ([`NmpcQpSolver::Condensed`]).
+    pub qp_solver: NmpcQpSolver,
 }
 
 impl Default for NmpcConfig {
@@ -132,6 +151,7 @@ impl Default for NmpcConfig {
             constraint_tolerance: 1e-6,
             qp_tolerance: 1e-5,
             rti: false,
+            qp_solver: NmpcQpSolver::default(),
         }
     }
 }

@@ -17,7 +17,8 @@
 //! The cost is the exact second-order model of the quadratic cost `J` (constant Hessian `P`,
 //! Gauss–Newton ignoring constraint curvature, so the QP is convex) plus `ρ Σ σ_j`.
 
-use super::config::NmpcWeights;
+use super::condensed::{CondensedOutcome, CondensedQp};
+use super::config::{NmpcQpSolver, NmpcWeights};
 use super::model::{Linearisation, NU, NX};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -165,7 +166,7 @@ impl Layout {
 pub(crate) enum QpOutcome {
     /// Solved or almost solved, with a finite primal solution (copied to [`QpWorkspace::z`]).
     Solved {
-        /// Clarabel iterations.
+        /// Clarabel iterations, or active-set changes of the condensed solver.
         iterations: usize,
         /// `‖λ_eq‖∞`.
         eq_multiplier: f64,
@@ -198,6 +199,16 @@ pub(crate) struct QpWorkspace {
     /// How often the solver was rebuilt because a data update was refused (never expected with
     /// presolve off and zeros kept; shown by `Debug` for diagnostics).
     pub rebuilds: usize,
+    /// Which solver [`QpWorkspace::solve`] uses.
+    backend: NmpcQpSolver,
+    weights: NmpcWeights,
+    /// The condensed solver (built for [`NmpcQpSolver::Condensed`]).
+    condensed: Option<CondensedQp>,
+    /// How often the condensed solver failed and Clarabel solved the QP instead (never seen on
+    /// the case study; shown by `Debug`).
+    pub condensed_failures: usize,
+    /// Why the condensed solver last failed (shown by `Debug`).
+    pub condensed_failure: Option<String>,
 }
 
 impl std::fmt::Debug for QpWorkspace {
@@ -210,6 +221,9 @@ impl std::fmt::Debug for QpWorkspace {
             .field("nnz_a", &self.a.nzval.len())
             .field("solver_built", &self.solver.is_some())
             .field("rebuilds", &self.rebuilds)
+            .field("backend", &self.backend)
+            .field("condensed_failures", &self.condensed_failures)
+            .field("condensed_failure", &self.condensed_failure)
             .finish_non_exhaustive()
     }
 }
@@ -217,7 +231,12 @@ impl std::fmt::Debug for QpWorkspace {
 impl QpWorkspace {
     /// Builds the fixed patterns of `P` and `A` for `layout` (the solver itself is built on
     /// the first [`QpWorkspace::solve`]).
-    pub fn new(layout: Layout, weights: &NmpcWeights, tolerance: f64) -> Self {
+    pub fn new(
+        layout: Layout,
+        weights: &NmpcWeights,
+        tolerance: f64,
+        backend: NmpcQpSolver,
+    ) -> Self {
         // Presolve off and structural zeros kept: the data updates are then always allowed.
         let settings = DefaultSettings {
             verbose: false,
@@ -269,12 +288,68 @@ impl QpWorkspace {
             solver: None,
             z: vec![0.0; layout.n()],
             rebuilds: 0,
+            backend,
+            weights: *weights,
+            condensed: (backend == NmpcQpSolver::Condensed).then(|| CondensedQp::new(layout)),
+            condensed_failures: 0,
+            condensed_failure: None,
+        }
+    }
+
+    /// Prepares the warm start of the condensed solver for a call `s` periods after the
+    /// previous one (`None`: a cold start, no warm start).
+    pub fn shift_warm_start(&mut self, s: Option<usize>) {
+        if let Some(c) = self.condensed.as_mut() {
+            match s {
+                Some(s) => c.shift_warm_start(s),
+                None => c.prev_active.iter_mut().for_each(|a| *a = false),
+            }
         }
     }
 
     /// The layout this workspace was built for.
     pub fn layout(&self) -> Layout {
         self.layout
+    }
+
+    /// Solves the QP of the linearisation `lin`, the safety gradients `grad` and the current
+    /// [`QpWorkspace::q`], [`QpWorkspace::b`] with the configured solver; on success the primal
+    /// solution is in [`QpWorkspace::z`]. A failure of the condensed solver falls back to
+    /// Clarabel (counted in [`QpWorkspace::condensed_failures`]).
+    pub fn solve(&mut self, lin: &[Linearisation], grad: &[[f64; NX]]) -> QpOutcome {
+        let mut spent = 0;
+        if let Some(c) = self.condensed.as_mut() {
+            match c.solve(&self.weights, lin, grad, &self.q, &self.b, &mut self.z) {
+                CondensedOutcome::Solved {
+                    iterations,
+                    eq_multiplier,
+                } => {
+                    return QpOutcome::Solved {
+                        iterations,
+                        eq_multiplier,
+                    }
+                }
+                CondensedOutcome::Failed { iterations, reason } => {
+                    self.condensed_failures += 1;
+                    self.condensed_failure = Some(reason);
+                    spent = iterations;
+                }
+            }
+        }
+        self.set_a(lin, grad);
+        match self.solve_clarabel() {
+            QpOutcome::Solved {
+                iterations,
+                eq_multiplier,
+            } => QpOutcome::Solved {
+                iterations: iterations + spent,
+                eq_multiplier,
+            },
+            QpOutcome::Failed { reason, iterations } => QpOutcome::Failed {
+                reason,
+                iterations: iterations + spent,
+            },
+        }
     }
 
     /// Writes the values of `A` (same order as the pattern).
@@ -287,9 +362,9 @@ impl QpWorkspace {
         });
     }
 
-    /// Loads `A`, `q`, `b` into the solver (data update, or a build the first time) and
+    /// Loads `A`, `q`, `b` into Clarabel (data update, or a build the first time) and
     /// solves; on success the primal solution is in [`QpWorkspace::z`].
-    pub fn solve(&mut self) -> QpOutcome {
+    fn solve_clarabel(&mut self) -> QpOutcome {
         let updated = match self.solver.as_mut() {
             Some(s) => s
                 .update_A(&self.a.nzval)

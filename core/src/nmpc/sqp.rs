@@ -1,5 +1,6 @@
-//! The NMPC expert: multiple-shooting Gauss–Newton SQP with Clarabel QP subproblems, an
-//! ℓ1-merit backtracking line search and shifted warm starts.
+//! The NMPC expert: multiple-shooting Gauss–Newton SQP with QP subproblems solved condensed
+//! by a dense active-set method (or by Clarabel, [`super::NmpcQpSolver`]), an ℓ1-merit
+//! backtracking line search and shifted warm starts.
 //!
 //! Each iteration (Nocedal & Wright, *Numerical Optimization*, 2nd ed., Alg. 18.3 with the
 //! Gauss–Newton Hessian of the quadratic cost):
@@ -97,7 +98,9 @@ pub struct NmpcStep {
     /// plan, m² (the slack the soft constraint needed); values up to `constraint_tolerance`
     /// count as 0, so it is 0 when the hard problem was solved.
     pub max_slack: f64,
-    /// Clarabel interior-point iterations, summed over the SQP iterations.
+    /// QP iterations summed over the SQP iterations: Clarabel's interior-point iterations, or
+    /// the condensed solver's active-set changes (rows added plus rows dropped; 0 when the
+    /// unconstrained step violates no row), plus Clarabel's when a condensed solve failed.
     pub qp_iterations: usize,
 }
 
@@ -268,8 +271,9 @@ struct Buffers {
     gx: Vec<[f64; NX]>,
 }
 
-/// The NMPC expert of the highway overtake: reuses one Clarabel solver (data updates on a
-/// fixed sparsity pattern) and warm-starts from its previous plan.
+/// The NMPC expert of the highway overtake: reuses one QP workspace (the condensed solver's
+/// buffers, or one Clarabel solver with data updates on a fixed sparsity pattern) and
+/// warm-starts from its previous plan (and the condensed solver from its previous active set).
 #[derive(Debug)]
 pub struct Nmpc {
     config: NmpcConfig,
@@ -313,6 +317,13 @@ impl Nmpc {
     pub fn reset(&mut self) {
         self.plan = None;
         self.qp = None;
+    }
+
+    /// How often, since the QP workspace was built (at the first solve, a change of the number
+    /// of obstacles or a reset), the condensed QP solver failed and Clarabel solved the QP
+    /// instead (0 with [`super::NmpcQpSolver::Clarabel`]).
+    pub fn condensed_fallbacks(&self) -> usize {
+        self.qp.as_ref().map_or(0, |q| q.condensed_failures)
     }
 
     /// The last plan (controls and predicted states), if any.
@@ -411,8 +422,13 @@ impl Nmpc {
                 layout,
                 &config.weights,
                 config.qp_tolerance,
+                config.qp_solver,
             ));
             self.buffers.grad = vec![[0.0; NX]; config.horizon * disks.len()];
+        }
+        let shift = self.shift(t);
+        if let Some(qp) = self.qp.as_mut() {
+            qp.shift_warm_start(shift);
         }
         let guess = self.initial_guess(&problem);
         let mut qp_iterations = 0;
@@ -479,7 +495,6 @@ impl Nmpc {
                 }
                 qp.b[layout.row_slack(j)] = 0.0;
             }
-            qp.set_a(&buf.lin, &buf.grad);
             cost_gradient(
                 &config.weights,
                 &problem.reference,
@@ -501,7 +516,7 @@ impl Nmpc {
                 qp.q[layout.col_s(j)] = rho;
             }
             // 2. The QP.
-            let eq_multiplier = match qp.solve() {
+            let eq_multiplier = match qp.solve(&buf.lin, &buf.grad) {
                 QpOutcome::Solved {
                     iterations,
                     eq_multiplier,

@@ -1,5 +1,6 @@
 //! Tests of the NMPC expert: exact Jacobians, independent validation against a tightly
-//! converged solve, closed-loop safety audited every 0.01 s, bad inputs, reset and RTI.
+//! converged solve, closed-loop safety audited every 0.01 s, bad inputs, reset and RTI, and the
+//! condensed dense QP solver (the default) against Clarabel.
 
 use dcbf_core::barrier::Barrier;
 use dcbf_core::config::CaseStudy;
@@ -176,10 +177,12 @@ fn jacobians_match_central_differences() {
     println!("jacobians: worst relative difference to central differences {worst:.2e}");
 }
 
-/// A tightly converged cold-start solver.
+/// A tightly converged cold-start solver, with Clarabel's QP (independent of the default
+/// condensed QP solver).
 fn tight() -> Nmpc {
     Nmpc::new(
         NmpcConfig {
+            qp_solver: NmpcQpSolver::Clarabel,
             max_iterations: 100,
             step_tolerance: 1e-9,
             constraint_tolerance: 1e-9,
@@ -194,7 +197,7 @@ fn tight() -> Nmpc {
 /// Test 2: the production solve (default options, warm-started along a closed loop) agrees
 /// with tightly converged solves of the same problems (100 SQP iterations, tolerances 1e-9):
 /// - a tight solver fed the same closed-loop states (so warm-started from its own tight
-///   plans): the first controls agree to 1e-3 everywhere;
+///   plans): the first controls agree to 1e-4 everywhere;
 /// - a tight cold-start solve (`u_prev` held): the production objective is never worse; the
 ///   first controls agree to 1e-3 wherever the cold solve reaches the same local minimum
 ///   (objectives equal to 1e-6), and the cases where the cold solve ends in a worse local
@@ -217,7 +220,7 @@ fn production_agrees_with_tight_solve() {
             assert!(matches!(w.status, NmpcStatus::Converged { .. }));
             let du = (step.u[0] - w.u[0]).abs().max((step.u[1] - w.u[1]).abs());
             assert!(
-                du < 1e-3,
+                du < 1e-4,
                 "k {k}: production {:?} vs tight {:?}",
                 step.u,
                 w.u
@@ -463,8 +466,161 @@ fn reset_cold_start_and_rti() {
         its.extend(ep.trace.iter().map(|s| s.3.qp_iterations));
     }
     println!(
-        "RTI (5 episodes): min b {min_b:.4} m², {fallbacks} fallbacks, Clarabel iterations per step median {}",
+        "RTI (5 episodes): min b {min_b:.4} m², {fallbacks} fallbacks, QP iterations (active-set changes) per step median {}",
         median(&mut its)
     );
     assert_eq!(fallbacks, 0);
+}
+
+/// `max |a − b|` over two lists of vectors.
+fn max_diff<const D: usize>(a: &[[f64; D]], b: &[[f64; D]]) -> f64 {
+    a.iter()
+        .zip(b)
+        .flat_map(|(p, q)| p.iter().zip(q).map(|(x, y)| (x - y).abs()))
+        .fold(0.0, f64::max)
+}
+
+/// `config` with the given QP solver.
+fn with_solver(config: NmpcConfig, qp_solver: NmpcQpSolver) -> NmpcConfig {
+    NmpcConfig {
+        qp_solver,
+        ..config
+    }
+}
+
+/// Test 6: the condensed dense QP and Clarabel solve the same subproblems.
+///
+/// On states along closed-loop episodes of the (condensed) default expert, at sampled and
+/// mid-overtake states, and on the unavoidable start (where the linearised hard problem is
+/// infeasible and the slacks are positive):
+/// - tightly converged cold SQP solves with each solver: the first controls agree to 1e-6
+///   (measured: 8e-9, also where the slack is positive);
+/// - one cold RTI iteration (one QP from the same iterate, the same line search) with each
+///   solver, Clarabel at tolerance 1e-10: the whole returned plans (controls and states, i.e.
+///   the QP steps scaled by the same `α`) agree to 5e-3 (measured: up to 5e-4 with a positive
+///   slack, 5e-6 without). Those differences are Clarabel's: checked on the QPs themselves,
+///   the condensed step is feasible to 1e-12 and (without its 1e-7 m² safety back-off, which
+///   costs `ρ·1e-7` per node with a positive slack) its objective is the lower one; Clarabel's
+///   steps take every `σ_j` about `−1e-9` (inside its feasibility tolerance), which the
+///   penalty `ρ = 1e5` rewards by `2e-3`, more than the cost of moving the controls by
+///   `1e-3` along the weakly weighted directions, and far from the solution (the first RTI
+///   step with slacks of 10 m²: objectives of `1e6`) its relative gap tolerance is loose in
+///   absolute terms.
+#[wasm_bindgen_test(unsupported = test)]
+fn condensed_qp_matches_clarabel() {
+    let cs = CaseStudy::default();
+    let rti = NmpcConfig {
+        rti: true,
+        qp_tolerance: 1e-10,
+        ..NmpcConfig::default()
+    };
+    let tight_config = NmpcConfig {
+        max_iterations: 100,
+        step_tolerance: 1e-9,
+        constraint_tolerance: 1e-9,
+        qp_tolerance: 1e-9,
+        ..NmpcConfig::default()
+    };
+    // (t, x, u_prev, obstacle) of the states to compare.
+    let mut states = Vec::new();
+    for start in starts(13).iter().take(10) {
+        let mut nmpc = Nmpc::new(NmpcConfig::default(), cs.clone()).unwrap();
+        let ep = episode(&mut nmpc, start, 60);
+        assert_eq!(nmpc.condensed_fallbacks(), 0);
+        for (k, (t, x, u_prev, _)) in ep.trace.iter().enumerate() {
+            if k % 4 == 0 {
+                states.push((*t, *x, *u_prev, start.obstacle));
+            }
+        }
+    }
+    // The unavoidable start and its continuation through the disk (controls held).
+    let obs = cs.obstacle(0.0, 0.0, 8.0);
+    for k in 0..6 {
+        let t = 0.1 * k as f64;
+        let x = [-9.9 + 1.7 * k as f64, 0.3 * k as f64, 0.02, 25.0];
+        states.push((t, x, [0.0, 0.0], obs));
+    }
+    let (mut d_rti, mut d_tight) = (0.0_f64, 0.0_f64);
+    let (mut active, mut slack) = (0, 0);
+    for (t, x, u_prev, o) in &states {
+        let disk = cs.disk(*o);
+        let mut plans = Vec::new();
+        for solver in [NmpcQpSolver::Condensed, NmpcQpSolver::Clarabel] {
+            let mut n = Nmpc::new(with_solver(rti.clone(), solver), cs.clone()).unwrap();
+            let s = n.solve(*x, *u_prev, &[*o], *t).unwrap();
+            assert!(
+                !s.status.is_fallback(),
+                "{solver:?} at {x:?}: {:?}",
+                s.status
+            );
+            assert_eq!(n.condensed_fallbacks(), 0);
+            plans.push(n.plan().unwrap().clone());
+        }
+        let d = max_diff(&plans[0].u, &plans[1].u).max(max_diff(&plans[0].x, &plans[1].x));
+        assert!(d < 5e-3, "RTI plans differ by {d:.2e} at t {t}, x {x:?}");
+        d_rti = d_rti.max(d);
+        let mut steps = Vec::new();
+        for solver in [NmpcQpSolver::Condensed, NmpcQpSolver::Clarabel] {
+            let mut n = Nmpc::new(with_solver(tight_config.clone(), solver), cs.clone()).unwrap();
+            let s = n.solve(*x, *u_prev, &[*o], *t).unwrap();
+            assert!(!s.status.is_fallback());
+            assert_eq!(n.condensed_fallbacks(), 0);
+            let plan = n.plan().unwrap().clone();
+            steps.push((s, plan));
+        }
+        let (c, r) = (&steps[0], &steps[1]);
+        let du = (c.0.u[0] - r.0.u[0]).abs().max((c.0.u[1] - r.0.u[1]).abs());
+        assert!(
+            du < 1e-6,
+            "first controls {:?} vs {:?} at t {t}, x {x:?}",
+            c.0.u,
+            r.0.u
+        );
+        d_tight = d_tight.max(du);
+        // The safety constraint active at some node of the converged plan, or the slack needed.
+        let lowest =
+            c.1.x
+                .iter()
+                .enumerate()
+                .map(|(j, xj)| disk.b(xj, &(t + (j + 1) as f64 * cs.dt)))
+                .fold(f64::INFINITY, f64::min);
+        if c.0.max_slack > 0.0 {
+            slack += 1;
+        } else if lowest < NmpcConfig::default().margin + 1e-6 {
+            active += 1;
+        }
+    }
+    println!(
+        "condensed vs Clarabel on {} states ({active} with the safety constraint active, {slack} \
+         with a positive slack): one RTI QP step max difference {d_rti:.2e}, converged first \
+         controls max difference {d_tight:.2e}",
+        states.len()
+    );
+    assert!(active >= 10 && slack >= 3, "active {active}, slack {slack}");
+}
+
+/// Test 7: the closed loop with Clarabel (the independent check) is as safe as the default
+/// condensed path, and both experts apply nearly the same controls.
+#[wasm_bindgen_test(unsupported = test)]
+fn closed_loop_with_clarabel_matches_condensed() {
+    let cs = CaseStudy::default();
+    let mut worst = 0.0_f64;
+    for start in starts(7).iter().take(5) {
+        let mut eps = Vec::new();
+        for solver in [NmpcQpSolver::Condensed, NmpcQpSolver::Clarabel] {
+            let mut nmpc =
+                Nmpc::new(with_solver(NmpcConfig::default(), solver), cs.clone()).unwrap();
+            let ep = episode(&mut nmpc, start, cs.periods);
+            assert!(ep.min_b >= 1.44, "{solver:?}: min b {}", ep.min_b);
+            assert_eq!(ep.fallbacks, 0);
+            assert_eq!(nmpc.condensed_fallbacks(), 0);
+            assert!(ep.final_gap > 5.0);
+            eps.push(ep);
+        }
+        for (a, b) in eps[0].trace.iter().zip(&eps[1].trace) {
+            worst = worst.max(max_diff(&[a.3.u], &[b.3.u]));
+        }
+    }
+    println!("closed loop, condensed vs Clarabel applied controls: max difference {worst:.2e}");
+    assert!(worst < 1e-3);
 }
