@@ -20,7 +20,7 @@ use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::metrics::quantile;
-use dcbf_core::nmpc::NmpcConfig;
+use dcbf_core::nmpc::{NmpcConfig, NmpcQpSolver};
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::safety::Safety;
 use dcbf_core::scenario::{parse_scenarios_with, Scenario};
@@ -232,12 +232,17 @@ pub(crate) fn expert_config(
         periods: steps + 1,
         ..CaseStudy::default()
     };
+    // The expert labels with the Clarabel path: the shipped dataset and models were made with
+    // it. The condensed path (the default elsewhere) moves the labels by about 1e-5, and one
+    // retraining on such labels with the same seed moved Table I's dCBF Conser. from 3.98 to
+    // 9.78 m²: training's sensitivity, to be measured over seeds before the labels change.
     let nmpc = NmpcConfig {
         horizon,
         clearance: match mode {
             BarrierMode::Disk => 0.0,
             BarrierMode::Footprint => half_diagonal(&case),
         },
+        qp_solver: NmpcQpSolver::Clarabel,
         ..NmpcConfig::default()
     };
     nmpc.validate()?;

@@ -129,7 +129,7 @@ pub(super) fn us(v: Option<f64>) -> String {
 
 pub(super) fn method_label(controller: &str) -> &'static str {
     match controller {
-        "nmpc" => "NMPC (dcbf SQP + clarabel)",
+        "nmpc" => "NMPC (dcbf SQP, condensed QP)",
         "node" => "Neural ODE (no CBF)",
         "dcbf" => "dCBF neural ODE (dcbf)",
         _ => "?",
