@@ -13,7 +13,7 @@
 
 use dcbf_core::barrier::Barrier;
 use dcbf_core::config::CaseStudy;
-use dcbf_core::integrator::{Integrator, Method, OdeRhs};
+use dcbf_core::integrator::{Integrator, Method, OdeRhs, RhsFailed};
 use dcbf_core::nmpc::{Nmpc, NmpcConfig, NmpcQpSolver, NmpcStatus};
 use dcbf_core::sampler::StartSampler;
 use dcbf_core::system::{Bicycle, ControlSystem};
@@ -26,10 +26,11 @@ impl OdeRhs for Plant {
     fn dim(&self) -> usize {
         6
     }
-    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) {
+    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) -> Result<(), RhsFailed> {
         self.0.h(&y[..4], &y[4..], &mut dydt[..4]);
         dydt[4] = 0.0;
         dydt[5] = 0.0;
+        Ok(())
     }
 }
 

@@ -4,7 +4,7 @@
 use crate::barrier::Barrier;
 use crate::filter::{ControlBounds, DcbfFilter, FilterError};
 use crate::hocbf::RowSource;
-use crate::integrator::{IntegrateError, Integrator, OdeRhs, Stats};
+use crate::integrator::{IntegrateError, Integrator, OdeRhs, RhsFailed, Stats};
 use crate::qp::QpStatus;
 use crate::reference::Reference;
 use crate::system::ControlSystem;
@@ -87,7 +87,7 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
         self.system.nx() + self.system.nu()
     }
 
-    fn rhs(&mut self, t: f64, z: &[f64], dz: &mut [f64]) {
+    fn rhs(&mut self, t: f64, z: &[f64], dz: &mut [f64]) -> Result<(), RhsFailed> {
         let nx = self.system.nx();
         let (x, u) = z.split_at(nx);
         self.reference.y(t, x, u, &mut self.y);
@@ -95,7 +95,7 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
         self.system.h(x, u, dx);
         let Some(f) = self.filter.as_deref_mut() else {
             du.copy_from_slice(&self.y);
-            return;
+            return Ok(());
         };
         if let Some(theta_p) = self.reference.theta_p() {
             f.params.theta_p = theta_p;
@@ -108,12 +108,13 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
                     self.relaxed_since = true;
                     self.max_slack = self.max_slack.max(slack);
                 }
+                Ok(())
             }
             Err(e) => {
                 if self.error.is_none() {
                     self.error = Some((t, e));
                 }
-                dz.fill(f64::NAN);
+                Err(RhsFailed)
             }
         }
     }

@@ -28,6 +28,12 @@ pub enum IntegrateError {
         /// Time of the evaluation (or step) that produced it.
         t: f64,
     },
+    /// The right-hand side could not be evaluated ([`super::RhsFailed`]); it holds the reason.
+    #[error("the right-hand side failed at t = {t}")]
+    RhsFailed {
+        /// Time of the evaluation.
+        t: f64,
+    },
     /// The method, the options or the arguments are unusable.
     #[error("invalid options: {reason}")]
     InvalidOptions {

@@ -52,6 +52,6 @@ pub use error::IntegrateError;
 pub use integrator::Integrator;
 pub use method::Method;
 pub use options::Dopri5Options;
-pub use rhs::OdeRhs;
+pub use rhs::{OdeRhs, RhsFailed};
 pub use stats::Stats;
 pub use tableau::Tableau;

@@ -6,7 +6,7 @@ use super::rhs::OdeRhs;
 use super::stats::Stats;
 use super::tableau::Tableau;
 
-/// Evaluates `f(t, y)` into `out`, counts it, and rejects non-finite
+/// Evaluates `f(t, y)` into `out`, counts it, and rejects a failed evaluation and non-finite
 /// states or derivatives.
 pub(crate) fn eval<R: OdeRhs + ?Sized>(
     rhs: &mut R,
@@ -15,8 +15,9 @@ pub(crate) fn eval<R: OdeRhs + ?Sized>(
     y: &[f64],
     out: &mut [f64],
 ) -> Result<(), IntegrateError> {
-    rhs.rhs(t, y, out);
     stats.rhs_evals += 1;
+    rhs.rhs(t, y, out)
+        .map_err(|_| IntegrateError::RhsFailed { t })?;
     if y.iter().chain(out.iter()).all(|v| v.is_finite()) {
         Ok(())
     } else {

@@ -3,7 +3,8 @@
 //! right-hand sides and bad input.
 
 use dcbf_core::integrator::{
-    dopri5_fixed_steps, Dopri5Options, IntegrateError, Integrator, Method, OdeRhs, Stats, Tableau,
+    dopri5_fixed_steps, Dopri5Options, IntegrateError, Integrator, Method, OdeRhs, RhsFailed,
+    Stats, Tableau,
 };
 use std::f64::consts::PI;
 use wasm_bindgen_test::wasm_bindgen_test;
@@ -19,9 +20,10 @@ impl<F: FnMut(f64, &[f64], &mut [f64])> OdeRhs for Sys<F> {
     fn dim(&self) -> usize {
         self.dim
     }
-    fn rhs(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
+    fn rhs(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) -> Result<(), RhsFailed> {
         self.calls += 1;
-        (self.f)(t, y, dydt)
+        (self.f)(t, y, dydt);
+        Ok(())
     }
 }
 
@@ -885,12 +887,13 @@ impl OdeRhs for Overshoot {
     fn dim(&self) -> usize {
         1
     }
-    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) {
+    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) -> Result<(), RhsFailed> {
         if y[0] < -1e-6 {
             self.admissible = false;
             self.overshoots += 1;
         }
         dydt[0] = -50.0 * y[0];
+        Ok(())
     }
     fn take_admissible(&mut self) -> bool {
         !self.tracked || std::mem::replace(&mut self.admissible, true)
@@ -1008,4 +1011,48 @@ fn the_closed_loop_refines_with_the_feasibility_layer_only() {
         ..Safety::default()
     };
     assert_eq!(rejected(paper), 0);
+}
+
+/// A right-hand side that cannot be evaluated past `t = 0.05`, counting its calls.
+struct FailsLate {
+    calls_after: usize,
+}
+
+impl OdeRhs for FailsLate {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn rhs(&mut self, t: f64, _y: &[f64], dydt: &mut [f64]) -> Result<(), RhsFailed> {
+        if t > 0.05 {
+            self.calls_after += 1;
+            return Err(RhsFailed);
+        }
+        dydt[0] = 1.0;
+        Ok(())
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_failed_evaluation_stops_every_method_at_once() {
+    for method in [
+        Method::Dopri5(Dopri5Options::default()),
+        Method::Rk4 { substeps: 10 },
+        Method::SAFE_FIXED,
+        Method::Euler { substeps: 10 },
+    ] {
+        let mut rhs = FailsLate { calls_after: 0 };
+        let mut y = [0.0];
+        let err = Integrator::new(method)
+            .unwrap()
+            .integrate(&mut rhs, 0.0, 0.1, &mut y, None, &mut no_sample())
+            .unwrap_err();
+        match err {
+            IntegrateError::RhsFailed { t } => assert!(t > 0.05 && t <= 0.1, "{method:?}: {t}"),
+            other => panic!("{method:?}: {other}"),
+        }
+        assert_eq!(
+            rhs.calls_after, 1,
+            "{method:?} evaluated again after a failure"
+        );
+    }
 }
