@@ -12,27 +12,12 @@
 //! comparison with the tight solve, e.g. for a profiler).
 
 use dcbf_core::barrier::Barrier;
+use dcbf_core::closed_loop::HeldControl;
 use dcbf_core::config::CaseStudy;
-use dcbf_core::integrator::{Integrator, Method, OdeRhs, RhsFailed};
+use dcbf_core::integrator::{Integrator, Method};
 use dcbf_core::nmpc::{Nmpc, NmpcConfig, NmpcQpSolver, NmpcStatus};
 use dcbf_core::sampler::StartSampler;
-use dcbf_core::system::{Bicycle, ControlSystem};
 use std::time::Instant;
-
-/// The plant `z = (x, u)` with the control held (`u̇ = 0`).
-struct Plant(Bicycle);
-
-impl OdeRhs for Plant {
-    fn dim(&self) -> usize {
-        6
-    }
-    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) -> Result<(), RhsFailed> {
-        self.0.h(&y[..4], &y[4..], &mut dydt[..4]);
-        dydt[4] = 0.0;
-        dydt[5] = 0.0;
-        Ok(())
-    }
-}
 
 /// The `q`-quantile of sorted values.
 fn quantile<T: Copy>(sorted: &[T], q: f64) -> T {
@@ -52,7 +37,7 @@ fn run(label: &str, config: NmpcConfig) -> Vec<Vec<Visited>> {
     let cs = CaseStudy::default();
     let starts = StartSampler::default().sample_many(&cs, 7, 20);
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).expect("valid method");
-    let mut plant = Plant(cs.bicycle());
+    let mut plant = HeldControl(cs.bicycle());
     let mut times = Vec::new();
     let mut sqp = Vec::new();
     let mut qp = Vec::new();

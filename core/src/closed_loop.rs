@@ -126,6 +126,26 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
     }
 }
 
+/// The plant `z = (x, u)` with the control held over the period: `ẋ = h(x, u)`, `u̇ = 0` (a
+/// zero-order hold, as a controller that sets `u` once per period applies it, e.g. the NMPC
+/// expert).
+#[derive(Clone, Copy, Debug)]
+pub struct HeldControl<Sys>(pub Sys);
+
+impl<Sys: ControlSystem> OdeRhs for HeldControl<Sys> {
+    fn dim(&self) -> usize {
+        self.0.nx() + self.0.nu()
+    }
+
+    fn rhs(&mut self, _t: f64, z: &[f64], dz: &mut [f64]) -> Result<(), RhsFailed> {
+        let nx = self.0.nx();
+        let (dx, du) = dz.split_at_mut(nx);
+        self.0.h(&z[..nx], &z[nx..], dx);
+        du.fill(0.0);
+        Ok(())
+    }
+}
+
 /// What an audited episode found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EpisodeSummary {

@@ -3,28 +3,14 @@
 //! condensed dense QP solver (the default) against Clarabel.
 
 use dcbf_core::barrier::Barrier;
+use dcbf_core::closed_loop::HeldControl;
 use dcbf_core::config::CaseStudy;
-use dcbf_core::integrator::{Integrator, Method, OdeRhs, RhsFailed};
+use dcbf_core::integrator::{Integrator, Method};
 use dcbf_core::nmpc::*;
 use dcbf_core::obstacle::Obstacle;
 use dcbf_core::sampler::{Start, StartSampler};
-use dcbf_core::system::{Bicycle, ControlSystem};
+use dcbf_core::system::Bicycle;
 use wasm_bindgen_test::wasm_bindgen_test;
-
-/// The plant `z = (x, u)`, `ẋ = h(x, u)`, `u̇ = 0` (the control held over a period).
-struct Plant(Bicycle);
-
-impl OdeRhs for Plant {
-    fn dim(&self) -> usize {
-        6
-    }
-    fn rhs(&mut self, _t: f64, y: &[f64], dydt: &mut [f64]) -> Result<(), RhsFailed> {
-        self.0.h(&y[..4], &y[4..], &mut dydt[..4]);
-        dydt[4] = 0.0;
-        dydt[5] = 0.0;
-        Ok(())
-    }
-}
 
 /// What one closed-loop episode did.
 #[derive(Debug, Default)]
@@ -55,7 +41,7 @@ fn episode(nmpc: &mut Nmpc, start: &Start, periods: usize) -> Episode {
     let cs = CaseStudy::default();
     let disk = cs.disk(start.obstacle);
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).unwrap();
-    let mut plant = Plant(cs.bicycle());
+    let mut plant = HeldControl(cs.bicycle());
     let (mut x, mut u_prev) = (start.x, start.u);
     let mut ep = Episode {
         min_b: f64::INFINITY,
@@ -402,7 +388,7 @@ fn bad_inputs_and_unavoidable_start() {
     assert!(step.objective.is_finite());
     // Continue a few periods through the collision: never a panic or NaN.
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).unwrap();
-    let mut plant = Plant(cs.bicycle());
+    let mut plant = HeldControl(cs.bicycle());
     let (mut x, mut u) = (x, step.u);
     for k in 1..20 {
         let t = k as f64 * cs.dt;
