@@ -36,7 +36,7 @@
 
 use super::config::NmpcWeights;
 use super::model::{Linearisation, NU, NX};
-use super::qp::Layout;
+use super::qp::{Layout, QpOutcome};
 
 /// Quadratic weight `ε` of the slacks, 1/m⁴ (see the module documentation).
 pub(crate) const SLACK_CURVATURE: f64 = 1e-2;
@@ -91,25 +91,6 @@ enum Row {
     Unit { col: usize, sign: f64 },
     /// The dense safety row `s` (row `s` of [`CondensedQp::safety`]).
     Dense(usize),
-}
-
-/// Outcome of a condensed solve.
-#[derive(Debug)]
-pub(crate) enum CondensedOutcome {
-    /// Solved; the step is in the caller's `z`.
-    Solved {
-        /// Active-set changes (rows added plus rows dropped).
-        iterations: usize,
-        /// `‖λ_eq‖∞` of the defect rows, recovered by the backward recursion.
-        eq_multiplier: f64,
-    },
-    /// Numerical trouble (a dependent row or the iteration limit).
-    Failed {
-        /// What went wrong.
-        reason: String,
-        /// Active-set changes spent.
-        iterations: usize,
-    },
 }
 
 /// Workspace of the condensed QP for one [`Layout`]: every buffer sized once.
@@ -251,7 +232,7 @@ impl CondensedQp {
         q: &[f64],
         b: &[f64],
         z: &mut [f64],
-    ) -> CondensedOutcome {
+    ) -> QpOutcome {
         let lay = self.layout;
         let (nh, mo, n) = (lay.n_horizon, lay.n_obstacles, self.n);
         let nu = NU * nh;
@@ -389,7 +370,7 @@ impl CondensedQp {
         }
         // 4. The dual active-set method.
         let out = self.goldfarb_idnani();
-        if let CondensedOutcome::Failed { .. } = out {
+        if let QpOutcome::Failed { .. } = out {
             return out;
         }
         // 5. Expand: the step in the sparse layout, and the defect multipliers.
@@ -438,7 +419,7 @@ impl CondensedQp {
             lam_max = lam.iter().fold(lam_max, |m, v| m.max(v.abs()));
         }
         match out {
-            CondensedOutcome::Solved { iterations, .. } => CondensedOutcome::Solved {
+            QpOutcome::Solved { iterations, .. } => QpOutcome::Solved {
                 iterations,
                 eq_multiplier: lam_max,
             },
@@ -448,7 +429,7 @@ impl CondensedQp {
 
     /// Goldfarb–Idnani on the assembled data; the solution is left in `y`, the active set in
     /// `active` / `mult`.
-    fn goldfarb_idnani(&mut self) -> CondensedOutcome {
+    fn goldfarb_idnani(&mut self) -> QpOutcome {
         let nh = self.layout.n_horizon;
         let n = self.n;
         let nu = n - nh;
@@ -461,7 +442,7 @@ impl CondensedQp {
             let lc = &mut head[c * nu..];
             let diag = lc[c] - dot(&lc[..c], &lc[..c]);
             if !(diag > 0.0 && diag.is_finite()) {
-                return CondensedOutcome::Failed {
+                return QpOutcome::Failed {
                     reason: "condensed Hessian not positive definite".into(),
                     iterations: 0,
                 };
@@ -526,7 +507,7 @@ impl CondensedQp {
             }
             let Some((p, _, _)) = pick else {
                 self.prev_active.copy_from_slice(&self.is_active);
-                return CondensedOutcome::Solved {
+                return QpOutcome::Solved {
                     iterations,
                     eq_multiplier: 0.0,
                 };
@@ -541,7 +522,7 @@ impl CondensedQp {
             loop {
                 iterations += 1;
                 if iterations > max_iterations {
-                    return CondensedOutcome::Failed {
+                    return QpOutcome::Failed {
                         reason: format!("condensed QP: {max_iterations} active-set steps"),
                         iterations,
                     };
@@ -598,7 +579,7 @@ impl CondensedQp {
                 };
                 let t = t1.min(t2);
                 if !t.is_finite() {
-                    return CondensedOutcome::Failed {
+                    return QpOutcome::Failed {
                         reason: "condensed QP infeasible".into(),
                         iterations,
                     };
@@ -615,7 +596,7 @@ impl CondensedQp {
                 if t2 <= t1 {
                     // Full step: add p.
                     if !self.add_constraint(&mut r_norm) {
-                        return CondensedOutcome::Failed {
+                        return QpOutcome::Failed {
                             reason: "condensed QP: dependent active row".into(),
                             iterations,
                         };
@@ -627,7 +608,7 @@ impl CondensedQp {
                 }
                 // Partial step: drop the blocking row, p stays the candidate.
                 let Some(a) = drop else {
-                    return CondensedOutcome::Failed {
+                    return QpOutcome::Failed {
                         reason: "condensed QP: no blocking row".into(),
                         iterations,
                     };
@@ -815,7 +796,7 @@ mod tests {
             let mut z = vec![0.0; layout.n()];
             let out = qp.solve(&weights, &lin, &grad, &q, &b, &mut z);
             assert!(
-                matches!(out, CondensedOutcome::Solved { .. }),
+                matches!(out, QpOutcome::Solved { .. }),
                 "case {case}: {out:?}"
             );
             let n = qp.n;

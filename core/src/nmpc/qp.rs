@@ -17,7 +17,7 @@
 //! The cost is the exact second-order model of the quadratic cost `J` (constant Hessian `P`,
 //! Gauss–Newton ignoring constraint curvature, so the QP is convex) plus `ρ Σ σ_j`.
 
-use super::condensed::{CondensedOutcome, CondensedQp};
+use super::condensed::CondensedQp;
 use super::config::{NmpcQpSolver, NmpcWeights};
 use super::model::{Linearisation, NU, NX};
 use clarabel::algebra::CscMatrix;
@@ -175,7 +175,7 @@ pub(crate) enum QpOutcome {
     Failed {
         /// What went wrong.
         reason: String,
-        /// Clarabel iterations spent.
+        /// Clarabel iterations, or active-set changes of the condensed solver, spent.
         iterations: usize,
     },
 }
@@ -320,16 +320,8 @@ impl QpWorkspace {
         let mut spent = 0;
         if let Some(c) = self.condensed.as_mut() {
             match c.solve(&self.weights, lin, grad, &self.q, &self.b, &mut self.z) {
-                CondensedOutcome::Solved {
-                    iterations,
-                    eq_multiplier,
-                } => {
-                    return QpOutcome::Solved {
-                        iterations,
-                        eq_multiplier,
-                    }
-                }
-                CondensedOutcome::Failed { iterations, reason } => {
+                solved @ QpOutcome::Solved { .. } => return solved,
+                QpOutcome::Failed { iterations, reason } => {
                     self.condensed_failures += 1;
                     self.condensed_failure = Some(reason);
                     spent = iterations;
