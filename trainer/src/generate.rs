@@ -233,9 +233,10 @@ pub(crate) fn expert_config(
         ..CaseStudy::default()
     };
     // The expert labels with the Clarabel path: the shipped dataset and models were made with
-    // it. The condensed path (the default elsewhere) moves the labels by about 1e-5, and one
-    // retraining on such labels with the same seed moved Table I's dCBF Conser. from 3.98 to
-    // 9.78 m²: training's sensitivity, to be measured over seeds before the labels change.
+    // it. The condensed path (the default elsewhere) moves the labels by about 1e-5, yet the
+    // dCBF's Table I Conser. over training seeds 0-2 was 3.98-4.33 m² on these labels and
+    // 3.78-9.78 on the condensed ones (README, "The NMPC expert and its data"): not understood
+    // yet, so the labels stay.
     let nmpc = NmpcConfig {
         horizon,
         clearance: match mode {
