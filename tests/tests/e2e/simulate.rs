@@ -309,20 +309,23 @@ fn a_model_folder_drives_both_controllers_and_a_bad_one_is_named() {
     // A missing file and a damaged tensor are errors that name them; nothing is written.
     fs::remove_file(model.join("model.safetensors")).unwrap();
     let out = dir.join("missing");
-    let err = format!(
-        "{:#}",
-        simulate(&[
-            "--scenarios",
-            s,
-            "--controller",
-            "dcbf",
-            "--reference",
-            &reference,
-            "--out",
-            out.to_str().unwrap()
-        ])
-        .unwrap_err()
-    );
+    let refused = || {
+        format!(
+            "{:#}",
+            simulate(&[
+                "--scenarios",
+                s,
+                "--controller",
+                "dcbf",
+                "--reference",
+                &reference,
+                "--out",
+                out.to_str().unwrap()
+            ])
+            .unwrap_err()
+        )
+    };
+    let err = refused();
     assert!(err.contains("model.safetensors"), "{err}");
     assert!(!out.exists());
     let model = model_dir(&dir, "model");
@@ -331,20 +334,7 @@ fn a_model_folder_drives_both_controllers_and_a_bad_one_is_named() {
     json["layers"] = serde_json::json!([104, 128, 256, 64, 8, 2]);
     json["input_mean"] = serde_json::json!(vec![0.0; 104]);
     fs::write(model.join("model.json"), serde_json::to_vec(&json).unwrap()).unwrap();
-    let err = format!(
-        "{:#}",
-        simulate(&[
-            "--scenarios",
-            s,
-            "--controller",
-            "dcbf",
-            "--reference",
-            &reference,
-            "--out",
-            out.to_str().unwrap()
-        ])
-        .unwrap_err()
-    );
+    let err = refused();
     assert!(err.contains("l3.weight"), "{err}");
     assert!(!out.exists());
     let _ = fs::remove_dir_all(&dir);
