@@ -12,7 +12,7 @@
 //! comparison with the tight solve, e.g. for a profiler).
 
 use dcbf_core::barrier::Barrier;
-use dcbf_core::closed_loop::HeldControl;
+use dcbf_core::closed_loop::{EpisodeGrid, Stepper};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::integrator::{Integrator, Method};
 use dcbf_core::nmpc::{Nmpc, NmpcConfig, NmpcQpSolver, NmpcStatus};
@@ -37,7 +37,13 @@ fn run(label: &str, config: NmpcConfig) -> Vec<Vec<Visited>> {
     let cs = CaseStudy::default();
     let starts = StartSampler::default().sample_many(&cs, 7, 20);
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).expect("valid method");
-    let mut plant = HeldControl(cs.bicycle());
+    let bicycle = cs.bicycle();
+    let grid = EpisodeGrid {
+        t0: 0.0,
+        dt: cs.dt,
+        periods: cs.periods,
+        sample_dt: cs.sample_dt,
+    };
     let mut times = Vec::new();
     let mut sqp = Vec::new();
     let mut qp = Vec::new();
@@ -48,10 +54,13 @@ fn run(label: &str, config: NmpcConfig) -> Vec<Vec<Visited>> {
     for start in &starts {
         let disk = cs.disk(start.obstacle);
         let mut nmpc = Nmpc::new(config.clone(), cs.clone()).expect("valid config");
-        let (mut x, mut u_prev) = (start.x, start.u);
+        let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
+        let mut plant = Stepper::new(&mut integ, grid, &z0);
+        min_b = min_b.min(disk.b(&start.x, &0.0));
         let mut states = Vec::new();
-        for k in 0..cs.periods {
-            let t = k as f64 * cs.dt;
+        while !plant.done() {
+            let (t, z) = (plant.time(), plant.state());
+            let (x, u_prev) = ([z[0], z[1], z[2], z[3]], [z[4], z[5]]);
             let t0 = Instant::now();
             let step = nmpc
                 .solve(x, u_prev, &[start.obstacle], t)
@@ -63,19 +72,11 @@ fn run(label: &str, config: NmpcConfig) -> Vec<Vec<Visited>> {
             sqp.push(step.status.iterations());
             qp.push(step.qp_iterations);
             states.push((t, x, u_prev, step.u));
-            let mut z = [x[0], x[1], x[2], x[3], step.u[0], step.u[1]];
-            integ
-                .integrate(
-                    &mut plant,
-                    t,
-                    t + cs.dt,
-                    &mut z,
-                    Some(cs.sample_dt),
-                    &mut |ts, y| min_b = min_b.min(disk.b(&y[..4], &ts)),
-                )
+            plant
+                .hold(&bicycle, &step.u, &mut |ts, y| {
+                    min_b = min_b.min(disk.b(&y[..4], &ts))
+                })
                 .expect("plant integrates");
-            x = [z[0], z[1], z[2], z[3]];
-            u_prev = step.u;
         }
         qp_fallbacks += nmpc.condensed_fallbacks();
         visited.push(states);

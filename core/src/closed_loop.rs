@@ -3,11 +3,12 @@
 
 use crate::barrier::Barrier;
 use crate::filter::{ControlBounds, DcbfFilter, FilterError};
-use crate::hocbf::RowSource;
+use crate::hocbf::{BicycleDisk, RowSource};
 use crate::integrator::{IntegrateError, Integrator, OdeRhs, RhsFailed, Stats};
 use crate::qp::QpStatus;
-use crate::reference::Reference;
+use crate::reference::{Reference, ZeroReference};
 use crate::system::ControlSystem;
+use std::borrow::BorrowMut;
 use thiserror::Error;
 
 /// Why an episode stopped.
@@ -24,6 +25,9 @@ pub enum EpisodeError {
     /// The integrator failed.
     #[error("integrator: {0}")]
     Integrate(IntegrateError),
+    /// The episode already ran all its periods.
+    #[error("the episode is over ({0} periods)")]
+    Finished(usize),
 }
 
 impl From<IntegrateError> for EpisodeError {
@@ -126,26 +130,6 @@ impl<Sys: ControlSystem, R: RowSource, Ref: Reference> OdeRhs for Synthesized<'_
     }
 }
 
-/// The plant `z = (x, u)` with the control held over the period: `ẋ = h(x, u)`, `u̇ = 0` (a
-/// zero-order hold, as a controller that sets `u` once per period applies it, e.g. the NMPC
-/// expert).
-#[derive(Clone, Copy, Debug)]
-pub struct HeldControl<Sys>(pub Sys);
-
-impl<Sys: ControlSystem> OdeRhs for HeldControl<Sys> {
-    fn dim(&self) -> usize {
-        self.0.nx() + self.0.nu()
-    }
-
-    fn rhs(&mut self, _t: f64, z: &[f64], dz: &mut [f64]) -> Result<(), RhsFailed> {
-        let nx = self.0.nx();
-        let (dx, du) = dz.split_at_mut(nx);
-        self.0.h(&z[..nx], &z[nx..], dx);
-        du.fill(0.0);
-        Ok(())
-    }
-}
-
 /// What an audited episode found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EpisodeSummary {
@@ -181,6 +165,163 @@ pub struct EpisodeGrid {
     pub periods: usize,
     /// Audit spacing, s (0.01).
     pub sample_dt: f64,
+}
+
+/// One episode's period loop, the one every closed loop in the project steps (the audit, the
+/// simulator behind simulate, soak, generate, eval and the page, the NMPC's plant): it holds
+/// `z = (x, u)`, the period counter and the integrator, starts each period (the reference's
+/// observation, the filter's backup law), integrates the synthesized model over it and hands
+/// the caller every sample after the period's start.
+///
+/// A controller that sets `u` itself once per period (the NMPC expert) steps with
+/// [`Self::hold`]: `u̇ = 0`, a zero-order hold.
+///
+/// `I` is the integrator, owned (the default) or borrowed (`&mut Integrator`, as
+/// [`run_episode`] steps with its caller's).
+#[derive(Clone, Debug)]
+pub struct Stepper<I = Integrator> {
+    integrator: I,
+    grid: EpisodeGrid,
+    z: Vec<f64>,
+    period: usize,
+    stats: Stats,
+    relaxed_evals: usize,
+    max_slack: f64,
+}
+
+impl<I: BorrowMut<Integrator>> Stepper<I> {
+    /// An episode on `grid` from `z0 = (x0, u0)`.
+    pub fn new(integrator: I, grid: EpisodeGrid, z0: &[f64]) -> Self {
+        Self {
+            integrator,
+            grid,
+            z: z0.to_vec(),
+            period: 0,
+            stats: Stats::default(),
+            relaxed_evals: 0,
+            max_slack: 0.0,
+        }
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> EpisodeGrid {
+        self.grid
+    }
+
+    /// The time of the next period's start, s.
+    pub fn time(&self) -> f64 {
+        self.grid.t0 + self.period as f64 * self.grid.dt
+    }
+
+    /// Periods run so far.
+    pub fn period(&self) -> usize {
+        self.period
+    }
+
+    /// Whether every period has run.
+    pub fn done(&self) -> bool {
+        self.period >= self.grid.periods
+    }
+
+    /// `z = (x, u)` now.
+    pub fn state(&self) -> &[f64] {
+        &self.z
+    }
+
+    /// `z = (x, u)`, for a controller that sets `u` at a period's start.
+    pub fn state_mut(&mut self) -> &mut [f64] {
+        &mut self.z
+    }
+
+    /// Integrator statistics summed over the periods run.
+    pub fn stats(&self) -> Stats {
+        self.stats
+    }
+
+    /// Right-hand-side evaluations whose QP was relaxed (trial states included), so far.
+    pub fn relaxed_evals(&self) -> usize {
+        self.relaxed_evals
+    }
+
+    /// Largest slack of those relaxations.
+    pub fn max_slack(&self) -> f64 {
+        self.max_slack
+    }
+
+    /// Replaces the integrator from the next period on.
+    pub fn set_integrator(&mut self, integrator: I) {
+        self.integrator = integrator;
+    }
+
+    /// Runs the next period with `u` set to `u` and held over it (`u̇ = 0`): a controller that
+    /// decides the control once per period, as the NMPC expert does. `on_sample` as in
+    /// [`Self::step`].
+    pub fn hold<Sys: ControlSystem>(
+        &mut self,
+        system: &Sys,
+        u: &[f64],
+        on_sample: &mut dyn FnMut(f64, &[f64]),
+    ) -> Result<(), EpisodeError> {
+        self.z[system.nx()..].copy_from_slice(u);
+        self.step(
+            system,
+            None::<&mut DcbfFilter<BicycleDisk>>,
+            &mut ZeroReference,
+            on_sample,
+        )
+    }
+
+    /// Runs the next period of `u̇ = BarrierNet(x, u, y)` (`filter` given) or `u̇ = y`, calling
+    /// `on_sample(t, z)` at every `grid.sample_dt` after the period's start (the episode's very
+    /// first sample, at `grid.t0`, is the caller's: it exists before any period runs).
+    ///
+    /// A filter error stops the period and is returned before the integrator's.
+    pub fn step<Sys, R, Ref>(
+        &mut self,
+        system: &Sys,
+        filter: Option<&mut DcbfFilter<R>>,
+        reference: &mut Ref,
+        on_sample: &mut dyn FnMut(f64, &[f64]),
+    ) -> Result<(), EpisodeError>
+    where
+        Sys: ControlSystem,
+        R: RowSource,
+        Ref: Reference,
+    {
+        if self.done() {
+            return Err(EpisodeError::Finished(self.grid.periods));
+        }
+        let k = self.period;
+        let t0 = self.time();
+        let t1 = self.grid.t0 + (k + 1) as f64 * self.grid.dt;
+        let mut model = Synthesized::new(system, filter, reference);
+        {
+            let (x, u) = self.z.split_at(system.nx());
+            model
+                .begin_period(t0, x, u)
+                .map_err(|error| EpisodeError::Filter { t: t0, error })?;
+        }
+        let result = self.integrator.borrow_mut().integrate(
+            &mut model,
+            t0,
+            t1,
+            &mut self.z,
+            Some(self.grid.sample_dt),
+            &mut |t, z| {
+                if t > t0 {
+                    on_sample(t, z);
+                }
+            },
+        );
+        self.relaxed_evals += model.relaxed_evals;
+        self.max_slack = self.max_slack.max(model.max_slack);
+        if let Some((t, error)) = model.error.take() {
+            return Err(EpisodeError::Filter { t, error });
+        }
+        self.stats += result?;
+        self.period += 1;
+        Ok(())
+    }
 }
 
 /// Runs `grid.periods` periods of the synthesized model from `z0 = (x0, u0)`, auditing `b` of
@@ -249,7 +390,6 @@ where
     B: Barrier,
 {
     let nx = system.nx();
-    let mut z = z0.to_vec();
     let mut summary = EpisodeSummary {
         min_b: f64::INFINITY,
         min_b_time: grid.t0,
@@ -261,42 +401,27 @@ where
         stats: Stats::default(),
         final_state: Vec::new(),
     };
-    let mut model = Synthesized::new(system, filter, reference);
-    for k in 0..grid.periods {
-        let t0 = grid.t0 + k as f64 * grid.dt;
-        let t1 = grid.t0 + (k + 1) as f64 * grid.dt;
-        {
-            let (x, u) = z.split_at(nx);
-            model
-                .begin_period(t0, x, u)
-                .map_err(|error| EpisodeError::Filter { t: t0, error })?;
-        }
-        let mut audit = |t: f64, zs: &[f64]| {
-            // The first sample of a period repeats the last of the previous one.
-            if k > 0 && t == t0 {
-                return;
+    let mut audit = |t: f64, zs: &[f64]| {
+        summary.samples += 1;
+        for (b, min_b) in barriers.iter().zip(&mut summary.min_b_each) {
+            let v = b.b(&zs[..nx], &t);
+            *min_b = min_b.min(v);
+            if v < summary.min_b {
+                summary.min_b = v;
+                summary.min_b_time = t;
             }
-            summary.samples += 1;
-            for (b, min_b) in barriers.iter().zip(&mut summary.min_b_each) {
-                let v = b.b(&zs[..nx], &t);
-                *min_b = min_b.min(v);
-                if v < summary.min_b {
-                    summary.min_b = v;
-                    summary.min_b_time = t;
-                }
-            }
-            summary.max_bound_violation =
-                summary.max_bound_violation.max(bounds.violation(&zs[nx..]));
-        };
-        let result =
-            integrator.integrate(&mut model, t0, t1, &mut z, Some(grid.sample_dt), &mut audit);
-        if let Some((t, error)) = model.error.take() {
-            return Err(EpisodeError::Filter { t, error });
         }
-        summary.stats += result?;
+        summary.max_bound_violation = summary.max_bound_violation.max(bounds.violation(&zs[nx..]));
+    };
+    audit(grid.t0, z0);
+    let mut stepper = Stepper::new(integrator, grid, z0);
+    let mut filter = filter;
+    while !stepper.done() {
+        stepper.step(system, filter.as_deref_mut(), reference, &mut audit)?;
     }
-    summary.relaxed_evals = model.relaxed_evals;
-    summary.max_slack = model.max_slack;
-    summary.final_state = z;
+    summary.relaxed_evals = stepper.relaxed_evals();
+    summary.max_slack = stepper.max_slack();
+    summary.stats = stepper.stats();
+    summary.final_state = stepper.z;
     Ok(summary)
 }

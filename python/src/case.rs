@@ -288,7 +288,7 @@ impl Simulation {
 
     /// The episode's metrics so far, as JSON.
     fn metrics(&self) -> PyResult<String> {
-        to_json(&self.inner.metrics(&[]))
+        to_json(&self.inner.metrics())
     }
 }
 

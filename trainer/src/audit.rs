@@ -7,6 +7,7 @@
 use crate::files::{check_output_dir, prepare_output_dir, write_atomic};
 use crate::SafetyArgs;
 use anyhow::{bail, Context};
+use clap::builder::PossibleValuesParser;
 use clap::{Args, ValueEnum};
 use dcbf_core::barrier::{Barrier, DiskBarrier};
 use dcbf_core::closed_loop::{run_episode, EpisodeError, EpisodeGrid, EpisodeSummary};
@@ -16,10 +17,8 @@ use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::obstacle::Obstacle;
 use dcbf_core::prelude::CaseStudy;
 use dcbf_core::real::Real;
-use dcbf_core::reference::{
-    AdversarialReference, RandomReference, Reference, SaturatingReference, ZeroReference,
-};
-use dcbf_core::sampler::StartSampler;
+use dcbf_core::scenario::sample_scenarios;
+use dcbf_core::simulator::ReferenceSpec;
 use serde::Serialize;
 use std::cell::Cell;
 use std::fmt::Write as _;
@@ -30,21 +29,6 @@ use std::path::PathBuf;
 const TOLERANCE: f64 = -1e-3;
 /// A control this far outside its bounds counts as a bound violation.
 const BOUND_TOLERANCE: f64 = 1e-9;
-
-/// The built-in references.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ReferenceKind {
-    /// Full authority toward the obstacle.
-    Adversarial,
-    /// Full steering to the left and full throttle.
-    SaturateLeft,
-    /// Full steering to the right and full throttle.
-    SaturateRight,
-    /// Seeded uniform noise, held over each period.
-    Random,
-    /// Hold the controls.
-    Zero,
-}
 
 /// The integrators.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -65,13 +49,17 @@ pub enum SolverKind {
 /// Arguments of `trainer audit`.
 #[derive(Debug, Args)]
 pub struct AuditArgs {
-    /// What produces the reference `y`.
-    #[arg(long, value_enum, default_value = "adversarial")]
-    pub reference: ReferenceKind,
+    /// What produces the reference `y`: one of core's built-in references (adversarial: full
+    /// authority toward the obstacle; saturate-left / saturate-right: full steering to one side
+    /// and full throttle; random: seeded noise held over each period; zero).
+    #[arg(long, default_value = "adversarial",
+          value_parser = PossibleValuesParser::new(ReferenceSpec::NAMED))]
+    pub reference: String,
     /// Number of seeded starts (the default sampler's box, kept inside the start set).
     #[arg(long, default_value_t = 200)]
     pub count: usize,
-    /// Seed of the starts (and of the random reference).
+    /// Seed of the starts and of the random reference (episode `i` draws from `seed · 100000 +
+    /// i`, the convention of `trainer scenarios`).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Integrator.
@@ -316,13 +304,9 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let mut integrator = safety
         .integrator(args.method()?)
         .context("integrator options")?;
-    let sampler = StartSampler {
-        safety: safety.clone(),
-        ..StartSampler::default()
-    };
-    let starts = sampler.sample_many(&cs, args.seed, args.count);
-    if starts.len() < args.count {
-        bail!("the sampler found only {} safe starts", starts.len());
+    let scenarios = sample_scenarios(&cs, &safety, args.count, args.seed);
+    if scenarios.len() < args.count {
+        bail!("the sampler found only {} safe starts", scenarios.len());
     }
     let grid = EpisodeGrid {
         t0: 0.0,
@@ -332,26 +316,13 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     };
     let bounds = cs.bounds();
     let mut totals = Totals::new();
-    for (i, start) in starts.iter().enumerate() {
+    for (i, scenario) in scenarios.iter().enumerate() {
+        let start = &scenario.start;
         let obstacles = [start.obstacle];
         let mut filter = cs.safety_filter(&safety, &obstacles);
-        let mut reference: Box<dyn Reference> = match args.reference {
-            ReferenceKind::Adversarial => Box::new(AdversarialReference::new(
-                start.obstacle,
-                [cs.delta_max, cs.accel_max],
-            )),
-            ReferenceKind::SaturateLeft => {
-                Box::new(SaturatingReference::new(1.0, [cs.delta_max, cs.accel_max]))
-            }
-            ReferenceKind::SaturateRight => {
-                Box::new(SaturatingReference::new(-1.0, [cs.delta_max, cs.accel_max]))
-            }
-            ReferenceKind::Random => Box::new(RandomReference::new(
-                args.seed.wrapping_add(i as u64),
-                vec![2.0, 10.0],
-            )),
-            ReferenceKind::Zero => Box::new(ZeroReference),
-        };
+        let mut reference = ReferenceSpec::named(&args.reference)
+            .context("--reference")?
+            .build(&cs, scenario)?;
         let (min_disk, contact) = (Cell::new(f64::INFINITY), Cell::new(false));
         let audited = Audited {
             items: safety
@@ -407,7 +378,7 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let mut report = String::new();
     writeln!(
         report,
-        "controller={controller} barrier={} feasibility={feasibility} reference={:?} solver={:?}{solver} episodes={}",
+        "controller={controller} barrier={} feasibility={feasibility} reference={} solver={:?}{solver} episodes={}",
         safety.barrier.name(),
         args.reference,
         args.solver,
@@ -455,7 +426,7 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             "controller": controller,
             "barrier": safety.barrier.name(),
             "feasibility": feasibility,
-            "reference": format!("{:?}", args.reference),
+            "reference": args.reference,
             "solver": format!("{:?}", args.solver),
             "rtol": args.rtol,
             "atol": args.atol,

@@ -175,7 +175,7 @@ fn roll_out(
                 }
                 sim.step()?;
             }
-            Ok((sim.metrics(&[]), visited))
+            Ok((sim.metrics(), visited))
         })
         .collect()
 }

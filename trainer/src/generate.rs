@@ -150,7 +150,7 @@ pub(crate) fn episode(
     let mut sim = Simulation::new(cfg.clone(), scenario, ReferenceSpec::Zero)?;
     let rays = cfg.lidar.rays;
     let mut data = EpisodeData::default();
-    let mut times = Vec::with_capacity(steps + 1);
+    let clock = Instant::now();
     let mut applied = Vec::with_capacity(2 * (steps + 1));
     for k in 0..=steps {
         if k < steps {
@@ -166,16 +166,14 @@ pub(crate) fn episode(
             data.obstacle.extend([ox, oy, o.vx]);
             data.t.push(t);
         }
-        let start = Instant::now();
-        sim.advance()?;
-        times.push(start.elapsed().as_secs_f64());
+        sim.advance_timed(&mut || clock.elapsed().as_secs_f64())?;
         sim.record()?;
         applied.extend_from_slice(&sim.state()[4..6]);
     }
     debug_assert_eq!(data.lidar.len(), steps * rays);
     data.u = applied[..2 * steps].to_vec();
     data.u_next = applied[2..].to_vec();
-    let m = sim.metrics(&times);
+    let m = sim.metrics();
     let obstacles = scenario.obstacles();
     let check = footprint.map(|planning| FootprintCheck {
         contact: m.collided,
@@ -194,7 +192,7 @@ pub(crate) fn episode(
         fallbacks: m.fallbacks,
         family: None,
     };
-    Ok((data, entry, check, times))
+    Ok((data, entry, check, sim.step_times().to_vec()))
 }
 
 /// The sidecar that marks episode `i` as complete (written after its data file).

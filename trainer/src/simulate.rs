@@ -44,39 +44,34 @@ impl ControllerKind {
     }
 }
 
-/// Where `y` comes from: `model:DIR`, `adversarial`, `random`, `saturate-left`,
-/// `saturate-right` or `zero`.
+/// Where `y` comes from: `model:DIR` or one of core's built-in references
+/// ([`ReferenceSpec::NAMED`]: `adversarial`, `random`, `saturate-left`, `saturate-right`,
+/// `zero`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum ReferenceArg {
     /// A model folder holding `model.json` and `model.safetensors`.
     Model(PathBuf),
-    /// Full authority toward the obstacle.
-    Adversarial,
-    /// Seeded noise (each scenario's seed).
-    Random,
-    /// Full steering to the left and full throttle.
-    SaturateLeft,
-    /// Full steering to the right and full throttle.
-    SaturateRight,
-    /// Hold the controls.
-    Zero,
+    /// A built-in reference, by its name in [`ReferenceSpec::NAMED`].
+    Named(&'static str),
+}
+
+impl ReferenceArg {
+    /// `y = 0`.
+    pub const ZERO: Self = Self::Named("zero");
 }
 
 impl std::str::FromStr for ReferenceArg {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "adversarial" => Ok(Self::Adversarial),
-            "random" => Ok(Self::Random),
-            "saturate-left" => Ok(Self::SaturateLeft),
-            "saturate-right" => Ok(Self::SaturateRight),
-            "zero" => Ok(Self::Zero),
-            _ => match s.strip_prefix("model:") {
-                Some(dir) if !dir.is_empty() => Ok(Self::Model(PathBuf::from(dir))),
-                _ => Err(format!(
-                    "'{s}' is not a reference: use model:DIR, adversarial, random, saturate-left, saturate-right or zero"
-                )),
-            },
+        if let Some(&name) = ReferenceSpec::NAMED.iter().find(|&&n| n == s) {
+            return Ok(Self::Named(name));
+        }
+        match s.strip_prefix("model:") {
+            Some(dir) if !dir.is_empty() => Ok(Self::Model(PathBuf::from(dir))),
+            _ => Err(format!(
+                "'{s}' is not a reference: use model:DIR or one of {}",
+                ReferenceSpec::NAMED.join(", ")
+            )),
         }
     }
 }
@@ -85,11 +80,7 @@ impl std::fmt::Display for ReferenceArg {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Model(dir) => write!(f, "model:{}", dir.display()),
-            Self::Adversarial => f.write_str("adversarial"),
-            Self::Random => f.write_str("random"),
-            Self::SaturateLeft => f.write_str("saturate-left"),
-            Self::SaturateRight => f.write_str("saturate-right"),
-            Self::Zero => f.write_str("zero"),
+            Self::Named(name) => f.write_str(name),
         }
     }
 }
@@ -177,10 +168,7 @@ pub(crate) enum Source {
         weights: Vec<u8>,
         barrier: BarrierMode,
     },
-    Adversarial,
-    Random,
-    Saturating(f64),
-    Zero,
+    Named(&'static str),
 }
 
 impl Source {
@@ -197,11 +185,7 @@ impl Source {
                     weights,
                 }
             }
-            ReferenceArg::Adversarial => Self::Adversarial,
-            ReferenceArg::Random => Self::Random,
-            ReferenceArg::SaturateLeft => Self::Saturating(1.0),
-            ReferenceArg::SaturateRight => Self::Saturating(-1.0),
-            ReferenceArg::Zero => Self::Zero,
+            ReferenceArg::Named(name) => Self::Named(name),
         })
     }
 
@@ -223,10 +207,8 @@ impl Source {
             Self::Model { json, weights, .. } => {
                 ReferenceSpec::Policy(Box::new(Policy::from_bytes(json, weights)?))
             }
-            Self::Adversarial => ReferenceSpec::Adversarial,
-            Self::Random => ReferenceSpec::Random,
-            Self::Saturating(side) => ReferenceSpec::Saturating(*side),
-            Self::Zero => ReferenceSpec::Zero,
+            Self::Named(name) => ReferenceSpec::named(name)
+                .ok_or_else(|| anyhow::anyhow!("no built-in reference {name:?}"))?,
         })
     }
 }
@@ -242,13 +224,10 @@ pub(crate) fn run_one(
     source: &Source,
 ) -> anyhow::Result<(String, EpisodeMetrics, Vec<f64>)> {
     let mut sim = Simulation::new(cfg.clone(), scenario, source.spec()?)?;
-    let mut times = Vec::with_capacity(cfg.case.periods);
     let mut diverged = None;
+    let clock = Instant::now();
     while !sim.done() {
-        let start = Instant::now();
-        let advanced = sim.advance();
-        times.push(start.elapsed().as_secs_f64());
-        match advanced {
+        match sim.advance_timed(&mut || clock.elapsed().as_secs_f64()) {
             Ok(()) => sim.record()?,
             Err(SimError::Episode(EpisodeError::Integrate(e)))
                 if cfg.controller == Controller::NeuralOde =>
@@ -260,8 +239,9 @@ pub(crate) fn run_one(
             Err(e) => return Err(e.into()),
         }
     }
-    let mut metrics = sim.metrics(&times);
+    let mut metrics = sim.metrics();
     metrics.diverged = diverged;
+    let times = sim.step_times().to_vec();
     Ok((to_csv(sim.samples(), cfg.safety.barrier), metrics, times))
 }
 

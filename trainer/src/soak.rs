@@ -99,7 +99,8 @@ pub struct SoakArgs {
     pub force: bool,
 }
 
-/// What produces the reference `y`.
+/// What produces the reference `y`: core's built-in references (spelled as
+/// [`ReferenceSpec::NAMED`] spells them) and the random-weight policy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum SoakReference {
     /// Full authority toward the obstacle.
@@ -282,10 +283,6 @@ fn run_episode(
 ) -> anyhow::Result<Outcome> {
     let (reference, noise) = SLOTS[key.slot];
     let reference = match reference {
-        SoakReference::Adversarial => ReferenceSpec::Adversarial,
-        SoakReference::SaturateLeft => ReferenceSpec::Saturating(1.0),
-        SoakReference::SaturateRight => ReferenceSpec::Saturating(-1.0),
-        SoakReference::Random => ReferenceSpec::Random,
         SoakReference::Policy => {
             let p = policy(scenario.seed)?;
             // The start was checked with the case study's gains, which the filter takes from
@@ -295,6 +292,7 @@ fn run_episode(
             }
             ReferenceSpec::Policy(Box::new(p))
         }
+        built_in => ReferenceSpec::named(built_in.name()).context("a built-in reference")?,
     };
     let cfg = SimConfig {
         case: cs.clone(),
@@ -322,7 +320,7 @@ fn run_episode(
         })
         .collect();
     Ok(Outcome {
-        metrics: sim.metrics(&[]),
+        metrics: sim.metrics(),
         vehicles: 1 + scenario.extra_obstacles.len(),
         below,
         relaxed_at,
@@ -962,6 +960,17 @@ fn report_violations(v: &[Violation], md: &mut String) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_built_in_references_are_spelled_as_core_spells_them() {
+        for r in SoakReference::value_variants() {
+            let flag = r.to_possible_value().unwrap();
+            assert_eq!(flag.get_name(), r.name());
+            if *r != SoakReference::Policy {
+                assert!(ReferenceSpec::named(r.name()).is_some(), "{}", r.name());
+            }
+        }
+    }
 
     #[test]
     fn the_grid_has_112_cells_and_its_keys_do_not_depend_on_the_filters() {

@@ -199,18 +199,16 @@ impl Car {
         }
         let seen = self.sim.samples().len();
         self.live = None;
-        let t0 = now_ms();
-        let work = self.sim.sense().and_then(|()| {
-            self.held.copy_from_slice(self.sim.scan());
-            self.sim.advance()
-        });
-        let elapsed = now_ms() - t0;
+        let work = self.sim.advance_timed(&mut || now_ms() * 1e-3);
+        // The scan the period held (cast by the period's observation, kept until the next).
+        self.held.copy_from_slice(self.sim.scan());
         match work.and_then(|()| self.sim.record()) {
             Ok(()) => {
                 if self.step_ms.len() == STEP_TIMES_KEPT {
                     self.step_ms.pop_front();
                 }
-                self.step_ms.push_back(elapsed);
+                let elapsed = self.sim.step_times().last().copied().unwrap_or(0.0);
+                self.step_ms.push_back(elapsed * 1e3);
                 self.account(seen);
             }
             Err(e) => self.error = Some(e.to_string()),

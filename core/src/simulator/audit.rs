@@ -22,7 +22,7 @@ impl Simulation {
     pub fn audit_now(&mut self) -> Result<Sample, SimError> {
         self.sense()?;
         let disks = self.disks();
-        let z: [f64; 6] = std::array::from_fn(|i| self.z[i]);
+        let z: [f64; 6] = std::array::from_fn(|i| self.stepper.state()[i]);
         self.audit(&disks, self.time(), &z)
     }
 

@@ -112,11 +112,12 @@ impl Simulation {
 
     /// Integrates the coming periods with `method` instead.
     pub fn set_method(&mut self, method: Method) -> Result<(), SimError> {
-        self.integrator = self
+        let integrator = self
             .cfg
             .safety
             .integrator(method)
             .map_err(EpisodeError::from)?;
+        self.stepper.set_integrator(integrator);
         self.cfg.method = method;
         Ok(())
     }

@@ -11,12 +11,12 @@
 //! request), `live` holds the changes an interactive caller makes between periods.
 
 use crate::barrier::{Barrier, DiskBarrier};
-use crate::closed_loop::{EpisodeError, Synthesized};
+use crate::closed_loop::{EpisodeError, EpisodeGrid, Stepper};
 use crate::config::{CaseStudy, ConfigError};
 use crate::filter::{DcbfFilter, QpView};
 use crate::geometry::Rect;
 use crate::hocbf::BicycleItems;
-use crate::integrator::{Integrator, Method, Stats};
+use crate::integrator::{Method, Stats};
 use crate::lidar::{Lidar, LidarConfig, LidarError};
 use crate::metrics::{EgoShape, EpisodeMetrics, Sample};
 use crate::nmpc::{Nmpc, NmpcConfig, NmpcError, NmpcStatus};
@@ -55,9 +55,6 @@ pub enum SimError {
     /// The NMPC expert rejected its input.
     #[error("NMPC: {0}")]
     Nmpc(#[from] NmpcError),
-    /// The episode already ran all its periods.
-    #[error("the episode is over ({0} periods)")]
-    Finished(usize),
 }
 
 /// What drives the controls.
@@ -139,18 +136,15 @@ pub struct Simulation {
     cfg: SimConfig,
     obstacles: Vec<Obstacle>,
     filter: DcbfFilter<BicycleItems>,
-    integrator: Integrator,
+    stepper: Stepper,
     lidar: Lidar,
     reference: SimReference,
     noise: SimRng,
-    z: Vec<f64>,
-    period: usize,
     scan: Vec<f64>,
     prefix: Vec<f32>,
     samples: Vec<Sample>,
     raw: Vec<(f64, [f64; 6])>,
-    relaxed_evals: usize,
-    stats: Stats,
+    step_times: Vec<f64>,
     observed: bool,
     nmpc: Option<Box<Nmpc>>,
     fallbacks: usize,
@@ -186,29 +180,32 @@ impl Simulation {
         } else {
             reference
         };
-        let z = scenario
+        let z0: Vec<f64> = scenario
             .start
             .x
             .iter()
             .chain(&scenario.start.u)
             .copied()
             .collect();
+        let grid = EpisodeGrid {
+            t0: 0.0,
+            dt: cfg.case.dt,
+            periods: cfg.case.periods,
+            sample_dt: cfg.case.sample_dt,
+        };
         let mut sim = Self {
             scan: vec![0.0; cfg.lidar.rays],
             prefix: Vec::with_capacity(cfg.lidar.rays),
             cfg,
             obstacles,
             filter,
-            integrator,
+            stepper: Stepper::new(integrator, grid, &z0),
             lidar,
             reference,
             noise: SimRng::new(scenario.seed),
-            z,
-            period: 0,
             samples: Vec::new(),
             raw: Vec::new(),
-            relaxed_evals: 0,
-            stats: Stats::default(),
+            step_times: Vec::new(),
             observed: false,
             nmpc,
             fallbacks: 0,
@@ -216,8 +213,7 @@ impl Simulation {
             views_kept: 0,
         };
         sim.observe()?;
-        let z0: [f64; 6] = std::array::from_fn(|i| sim.z[i]);
-        sim.raw.push((0.0, z0));
+        sim.raw.push((0.0, std::array::from_fn(|i| z0[i])));
         sim.record()?;
         Ok(sim)
     }
@@ -230,7 +226,8 @@ impl Simulation {
     /// Casts the LiDAR at the current state and hands it to the policy.
     fn observe(&mut self) -> Result<(), SimError> {
         let t = self.time();
-        let pose = [self.z[0], self.z[1], self.z[2]];
+        let z = self.stepper.state();
+        let pose = [z[0], z[1], z[2]];
         let rects = self.obstacle_rects(t);
         self.lidar
             .scan_noisy(pose, &rects, &mut self.noise, &mut self.scan)?;
@@ -245,22 +242,22 @@ impl Simulation {
 
     /// Current time, s.
     pub fn time(&self) -> f64 {
-        self.period as f64 * self.cfg.case.dt
+        self.stepper.time()
     }
 
     /// Periods run so far.
     pub fn period(&self) -> usize {
-        self.period
+        self.stepper.period()
     }
 
     /// Whether every period of the episode has run.
     pub fn done(&self) -> bool {
-        self.period >= self.cfg.case.periods
+        self.stepper.done()
     }
 
     /// `z = (px, py, θ, v, δ, a)`.
     pub fn state(&self) -> &[f64] {
-        &self.z
+        self.stepper.state()
     }
 
     /// The LiDAR scan held over the current period.
@@ -275,7 +272,7 @@ impl Simulation {
 
     /// Integrator statistics so far.
     pub fn stats(&self) -> Stats {
-        self.stats
+        self.stepper.stats()
     }
 
     /// Runs one control period and records its samples: [`Self::advance`] then
@@ -290,62 +287,58 @@ impl Simulation {
     /// [`Self::record`].
     pub fn advance(&mut self) -> Result<(), SimError> {
         if self.done() {
-            return Err(SimError::Finished(self.cfg.case.periods));
+            return Err(EpisodeError::Finished(self.cfg.case.periods).into());
         }
         if !self.observed {
             self.observe()?;
         }
-        let (t0, t1) = (self.time(), (self.period + 1) as f64 * self.cfg.case.dt);
-        {
-            let (x, u) = self.z.split_at(4);
-            self.reference.begin_period(t0, x, u);
-            if self.cfg.controller == Controller::Dcbf {
-                self.filter
-                    .begin_period(x, u, t0)
-                    .map_err(|error| SimError::Episode(EpisodeError::Filter { t: t0, error }))?;
-            }
-        }
-        if let Some(nmpc) = self.nmpc.as_deref_mut() {
-            let x = [self.z[0], self.z[1], self.z[2], self.z[3]];
-            let step = nmpc.solve(x, [self.z[4], self.z[5]], &self.obstacles, t0)?;
-            self.fallbacks += usize::from(matches!(step.status, NmpcStatus::Fallback { .. }));
-            self.z[4] = step.u[0];
-            self.z[5] = step.u[1];
-        }
         let bicycle = self.cfg.case.bicycle();
-        let filter = match self.cfg.controller {
-            Controller::Dcbf => Some(&mut self.filter),
-            _ => None,
-        };
-        let mut model = Synthesized::new(&bicycle, filter, &mut self.reference);
         let raw = &mut self.raw;
-        let result = self.integrator.integrate(
-            &mut model,
-            t0,
-            t1,
-            &mut self.z,
-            Some(self.cfg.case.sample_dt),
-            &mut |t, z| {
-                if t > t0 {
-                    raw.push((t, std::array::from_fn(|i| z[i])));
-                }
-            },
-        );
-        let relaxed = model.relaxed_evals;
-        let model_error = model.error.take();
-        self.relaxed_evals += relaxed;
-        if let Some((t, error)) = model_error {
-            return Err(SimError::Episode(EpisodeError::Filter { t, error }));
+        let mut on_sample = |t: f64, z: &[f64]| raw.push((t, std::array::from_fn(|i| z[i])));
+        let result = if let Some(nmpc) = self.nmpc.as_deref_mut() {
+            let z = self.stepper.state();
+            let step = nmpc.solve(
+                [z[0], z[1], z[2], z[3]],
+                [z[4], z[5]],
+                &self.obstacles,
+                self.stepper.time(),
+            )?;
+            self.fallbacks += usize::from(matches!(step.status, NmpcStatus::Fallback { .. }));
+            self.stepper.hold(&bicycle, &step.u, &mut on_sample)
+        } else {
+            let filter = match self.cfg.controller {
+                Controller::Dcbf => Some(&mut self.filter),
+                _ => None,
+            };
+            self.stepper
+                .step(&bicycle, filter, &mut self.reference, &mut on_sample)
+        };
+        if let Err(e @ EpisodeError::Filter { .. }) = result {
+            return Err(e.into());
         }
         if let SimReference::Policy(p) = &mut self.reference {
             if let Some(e) = p.error.take() {
                 return Err(e.into());
             }
         }
-        self.stats += result.map_err(EpisodeError::from)?;
-        self.period += 1;
+        result?;
         self.observed = false;
         Ok(())
+    }
+
+    /// [`Self::advance`], timed by `now` (a clock in seconds: `Instant`'s natively,
+    /// `performance.now()` in the browser): the one way a control period is timed. The time is
+    /// kept, a failed period's too, for [`Self::metrics`] and [`Self::step_times`].
+    pub fn advance_timed(&mut self, now: &mut dyn FnMut() -> f64) -> Result<(), SimError> {
+        let start = now();
+        let result = self.advance();
+        self.step_times.push(now() - start);
+        result
+    }
+
+    /// The times of the periods run with [`Self::advance_timed`], s, in order.
+    pub fn step_times(&self) -> &[f64] {
+        &self.step_times
     }
 
     /// The dCBF's safety filter (its rows, last QP and feasibility layer).
@@ -358,8 +351,9 @@ impl Simulation {
         self.fallbacks
     }
 
-    /// The episode's metrics so far; `step_times` are the caller's measurements (s).
-    pub fn metrics(&self, step_times: &[f64]) -> EpisodeMetrics {
+    /// The episode's metrics so far, with the step times of [`Self::advance_timed`] (none if
+    /// the periods were not timed).
+    pub fn metrics(&self) -> EpisodeMetrics {
         let cs = &self.cfg.case;
         let bounds = cs.bounds();
         let mut m = EpisodeMetrics::from_samples(
@@ -371,11 +365,11 @@ impl Simulation {
             |t| rects_at(&self.obstacles, t),
             cs.obstacle_length,
             |u| bounds.violation(u),
-            self.relaxed_evals,
-            step_times,
+            self.stepper.relaxed_evals(),
+            &self.step_times,
         );
         m.fallbacks = self.fallbacks;
-        m.relaxed_steps = self.stats.inadmissible;
+        m.relaxed_steps = self.stepper.stats().inadmissible;
         m.uncertified_periods = self
             .filter
             .feasibility

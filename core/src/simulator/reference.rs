@@ -97,24 +97,50 @@ impl SimReference {
                     error: None,
                 })
             }
-            ReferenceSpec::Adversarial => SimReference::Adversarial(AdversarialReference::new(
+            spec => Self::built_in(spec, cs, scenario)?,
+        })
+    }
+
+    /// Every reference but a policy: they need nothing but the case and the scenario.
+    fn built_in(
+        spec: ReferenceSpec,
+        cs: &CaseStudy,
+        scenario: &Scenario,
+    ) -> Result<Self, SimError> {
+        let authority = [cs.delta_max, cs.accel_max];
+        Ok(match spec {
+            ReferenceSpec::Policy(_) => {
+                return Err(SimError::Config(
+                    "a policy reads the LiDAR, which only a Simulation casts".into(),
+                ))
+            }
+            ReferenceSpec::Adversarial => Self::Adversarial(AdversarialReference::new(
                 scenario.start.obstacle,
-                [cs.delta_max, cs.accel_max],
+                authority,
             )),
-            ReferenceSpec::Random => SimReference::Random(Box::new(RandomReference::new(
+            ReferenceSpec::Random => Self::Random(Box::new(RandomReference::new(
                 scenario.seed ^ REFERENCE_STREAM,
                 vec![2.0, 10.0],
             ))),
-            ReferenceSpec::Saturating(side) => SimReference::Saturating(SaturatingReference::new(
-                side,
-                [cs.delta_max, cs.accel_max],
-            )),
-            ReferenceSpec::Zero => SimReference::Zero(ZeroReference),
-            ReferenceSpec::Driver => SimReference::Driver(DriverReference::default()),
-            ReferenceSpec::Held => SimReference::Driver(DriverReference {
+            ReferenceSpec::Saturating(side) => {
+                Self::Saturating(SaturatingReference::new(side, authority))
+            }
+            ReferenceSpec::Zero => Self::Zero(ZeroReference),
+            ReferenceSpec::Driver => Self::Driver(DriverReference::default()),
+            ReferenceSpec::Held => Self::Driver(DriverReference {
                 centring: 0.0,
                 ..DriverReference::default()
             }),
         })
+    }
+}
+
+impl ReferenceSpec {
+    /// The reference this spec names for an episode from `scenario`, as a [`Simulation`] would
+    /// build it (the random reference draws from the scenario's seed, in its own stream), for a
+    /// caller that steps the loop itself (e.g. with [`run_episode`](crate::closed_loop::run_episode)).
+    /// A policy is an error: its LiDAR input is the simulator's to cast.
+    pub fn build(self, cs: &CaseStudy, scenario: &Scenario) -> Result<impl Reference, SimError> {
+        SimReference::built_in(self, cs, scenario)
     }
 }

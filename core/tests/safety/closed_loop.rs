@@ -7,23 +7,19 @@ use crate::common::{random_params, random_point};
 use dcbf_core::closed_loop::{run_episode, EpisodeGrid, EpisodeSummary};
 use dcbf_core::integrator::Dopri5Options;
 use dcbf_core::prelude::*;
-use dcbf_core::reference::{AdversarialReference, RandomReference, Reference};
+use dcbf_core::reference::AdversarialReference;
 use dcbf_core::rng::SimRng;
 use dcbf_core::sampler::{Start, StartSampler};
+use dcbf_core::scenario::Scenario;
+use dcbf_core::simulator::ReferenceSpec;
 use wasm_bindgen_test::wasm_bindgen_test;
 
 const TOLERANCE: f64 = -1e-3;
 
-#[derive(Clone, Copy)]
-enum Kind {
-    Adversarial,
-    Random,
-}
-
 fn episode(
     cs: &CaseStudy,
     start: &Start,
-    kind: Kind,
+    reference: &str,
     seed: u64,
     method: Method,
     filtered: bool,
@@ -34,13 +30,11 @@ fn episode(
         cs.bounds(),
         cs.params(),
     );
-    let mut reference: Box<dyn Reference> = match kind {
-        Kind::Adversarial => Box::new(AdversarialReference::new(
-            start.obstacle,
-            [cs.delta_max, cs.accel_max],
-        )),
-        Kind::Random => Box::new(RandomReference::new(seed, vec![2.0, 10.0])),
-    };
+    // Built as the simulator builds it: the random reference draws from the episode's seed.
+    let mut reference = ReferenceSpec::named(reference)
+        .unwrap()
+        .build(cs, &Scenario::new(start.clone(), seed))
+        .unwrap();
     let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
     let grid = EpisodeGrid {
         t0: 0.0,
@@ -75,7 +69,7 @@ struct Audit {
     relaxed: usize,
 }
 
-fn audit(kind: Kind, method: Method, count: usize, seed: u64) -> Audit {
+fn audit(reference: &str, method: Method, count: usize, seed: u64) -> Audit {
     let (cs, starts) = starts(count, seed);
     let mut a = Audit {
         min_b: f64::INFINITY,
@@ -83,7 +77,7 @@ fn audit(kind: Kind, method: Method, count: usize, seed: u64) -> Audit {
         relaxed: 0,
     };
     for (i, s) in starts.iter().enumerate() {
-        let e = episode(&cs, s, kind, seed + i as u64, method, true);
+        let e = episode(&cs, s, reference, seed + i as u64, method, true);
         assert_eq!(e.samples, cs.periods * 10 + 1);
         a.min_b = a.min_b.min(e.min_b);
         a.max_violation = a.max_violation.max(e.max_bound_violation);
@@ -139,7 +133,7 @@ fn filtered_rate_satisfies_every_row_where_feasible() {
 #[wasm_bindgen_test(unsupported = test)]
 fn dcbf_keeps_1000_adversarial_episodes_safe_with_dopri5() {
     let a = audit(
-        Kind::Adversarial,
+        "adversarial",
         Method::Dopri5(Dopri5Options::default()),
         1000,
         100,
@@ -159,7 +153,7 @@ fn dcbf_keeps_1000_adversarial_episodes_safe_with_dopri5() {
 #[wasm_bindgen_test(unsupported = test)]
 fn dcbf_keeps_1000_random_episodes_safe_with_dopri5() {
     let a = audit(
-        Kind::Random,
+        "random",
         Method::Dopri5(Dopri5Options::default()),
         1000,
         200,
@@ -185,7 +179,7 @@ fn without_the_filter_the_same_loop_collides() {
         let e = episode(
             &cs,
             s,
-            Kind::Adversarial,
+            "adversarial",
             i as u64,
             Method::Dopri5(Dopri5Options::default()),
             false,
@@ -246,9 +240,9 @@ fn min_distance_to_rectangle(cs: &CaseStudy, s: &Start) -> f64 {
 /// cost of safety: 40 right-hand-side evaluations per period instead of 4.
 #[wasm_bindgen_test(unsupported = test)]
 fn fixed_step_needs_substeps_to_stay_safe() {
-    let one = audit(Kind::Adversarial, Method::Rk4 { substeps: 1 }, 200, 300);
-    let ten = audit(Kind::Adversarial, Method::Rk4 { substeps: 10 }, 200, 300);
-    let abm = audit(Kind::Adversarial, Method::SAFE_FIXED, 200, 300);
+    let one = audit("adversarial", Method::Rk4 { substeps: 1 }, 200, 300);
+    let ten = audit("adversarial", Method::Rk4 { substeps: 10 }, 200, 300);
+    let abm = audit("adversarial", Method::SAFE_FIXED, 200, 300);
     eprintln!(
         "adversarial min b: rk4 x1 {:.3e}, rk4 x10 {:.3e}, SAFE_FIXED {:.3e}",
         one.min_b, ten.min_b, abm.min_b

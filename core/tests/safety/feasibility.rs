@@ -420,7 +420,7 @@ fn boundary_starts_stay_safe_and_feasible_under_stress() {
                 let mut sim =
                     Simulation::new(cfg, &Scenario::new(start, k as u64), reference).unwrap();
                 sim.run().unwrap();
-                let m = sim.metrics(&[]);
+                let m = sim.metrics();
                 // Along the trajectory (every 0.01 s sample, re-solved) the QP is never relaxed;
                 // the integrator's trial states can stray outside the set (`relaxed_evals`).
                 assert_eq!(m.relaxed_samples, 0, "{name}: relaxed");

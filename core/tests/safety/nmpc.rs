@@ -3,7 +3,7 @@
 //! condensed dense QP solver (the default) against Clarabel.
 
 use dcbf_core::barrier::Barrier;
-use dcbf_core::closed_loop::HeldControl;
+use dcbf_core::closed_loop::{EpisodeGrid, Stepper};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::integrator::{Integrator, Method};
 use dcbf_core::nmpc::*;
@@ -41,14 +41,15 @@ fn episode(nmpc: &mut Nmpc, start: &Start, periods: usize) -> Episode {
     let cs = CaseStudy::default();
     let disk = cs.disk(start.obstacle);
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).unwrap();
-    let mut plant = HeldControl(cs.bicycle());
-    let (mut x, mut u_prev) = (start.x, start.u);
+    let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
+    let mut plant = Stepper::new(&mut integ, grid(&cs, periods), &z0);
     let mut ep = Episode {
         min_b: f64::INFINITY,
         ..Default::default()
     };
-    for k in 0..periods {
-        let t = k as f64 * cs.dt;
+    while !plant.done() {
+        let (t, z) = (plant.time(), plant.state());
+        let (x, u_prev) = ([z[0], z[1], z[2], z[3]], [z[4], z[5]]);
         let step = nmpc.solve(x, u_prev, &[start.obstacle], t).unwrap();
         match step.status {
             NmpcStatus::Converged { iterations } => {
@@ -72,30 +73,32 @@ fn episode(nmpc: &mut Nmpc, start: &Start, periods: usize) -> Episode {
         }
         ep.trace.push((t, x, u_prev, step));
         ep.plans.push(nmpc.plan().unwrap().u.clone());
-        let mut z = [x[0], x[1], x[2], x[3], u[0], u[1]];
-        let mut samples = Vec::new();
-        integ
-            .integrate(
-                &mut plant,
-                t,
-                t + cs.dt,
-                &mut z,
-                Some(cs.sample_dt),
-                &mut |ts, y| {
-                    samples.push(disk.b(&y[..4], &ts));
-                },
-            )
+        // b at the period's start, then at every sample after it.
+        let mut samples = vec![disk.b(&x, &t)];
+        plant
+            .hold(&cs.bicycle(), &u, &mut |ts, y| {
+                samples.push(disk.b(&y[..4], &ts));
+            })
             .unwrap();
         let ends = samples[0].min(*samples.last().unwrap());
         let lo = samples.iter().copied().fold(f64::INFINITY, f64::min);
         ep.min_b = ep.min_b.min(lo);
         ep.max_dip = ep.max_dip.max(ends - lo);
-        x = [z[0], z[1], z[2], z[3]];
-        u_prev = u;
     }
+    let x = plant.state();
     let t_end = periods as f64 * cs.dt;
     ep.final_gap = x[0] - start.obstacle.centre_at(t_end).0;
     ep
+}
+
+/// The case study's grid for `periods` periods.
+fn grid(cs: &CaseStudy, periods: usize) -> EpisodeGrid {
+    EpisodeGrid {
+        t0: 0.0,
+        dt: cs.dt,
+        periods,
+        sample_dt: cs.sample_dt,
+    }
 }
 
 fn starts(seed: u64) -> Vec<Start> {
@@ -388,16 +391,15 @@ fn bad_inputs_and_unavoidable_start() {
     assert!(step.objective.is_finite());
     // Continue a few periods through the collision: never a panic or NaN.
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).unwrap();
-    let mut plant = HeldControl(cs.bicycle());
-    let (mut x, mut u) = (x, step.u);
-    for k in 1..20 {
-        let t = k as f64 * cs.dt;
-        let mut z = [x[0], x[1], x[2], x[3], u[0], u[1]];
-        integ
-            .integrate(&mut plant, t - cs.dt, t, &mut z, None, &mut |_, _| {})
+    let z0 = [x[0], x[1], x[2], x[3], step.u[0], step.u[1]];
+    let mut plant = Stepper::new(&mut integ, grid(&cs, 20), &z0);
+    let mut u = step.u;
+    while plant.period() < 19 {
+        plant.hold(&cs.bicycle(), &u, &mut |_, _| {}).unwrap();
+        let z = plant.state();
+        let s = nmpc
+            .solve([z[0], z[1], z[2], z[3]], u, &[obs], plant.time())
             .unwrap();
-        x = [z[0], z[1], z[2], z[3]];
-        let s = nmpc.solve(x, u, &[obs], t).unwrap();
         assert!(s.u.iter().all(|v| v.is_finite()));
         u = s.u;
     }

@@ -1,6 +1,7 @@
 //! The closed-loop simulator: a seeded episode is the same natively and in wasm (golden hash),
 //! a policy drives it through the held LiDAR, and bad set-ups are errors.
 
+use dcbf_core::closed_loop::EpisodeError;
 use dcbf_core::integrator::Dopri5Options;
 use dcbf_core::lidar::LidarConfig;
 use dcbf_core::policy::{Kind, ModelConfig, Policy};
@@ -123,7 +124,7 @@ fn a_policy_drives_the_loop_and_the_filter_keeps_it_safe() {
         )
         .unwrap();
         sim.run().unwrap();
-        let m = sim.metrics(&[]);
+        let m = sim.metrics();
         assert!(!m.collided);
         assert!(m.max_bound_violation <= 1e-9);
         worst = worst.min(m.min_b);
@@ -173,5 +174,103 @@ fn inconsistent_set_ups_are_errors() {
     .unwrap();
     sim.run().unwrap();
     assert!(sim.done());
-    assert_eq!(sim.step(), Err(SimError::Finished(100)));
+    assert_eq!(
+        sim.step(),
+        Err(SimError::Episode(EpisodeError::Finished(100)))
+    );
+}
+
+/// The simulator and the generic [`run_episode`] step the same loop: from the same scenario,
+/// with the same filter, integrator and (built-in) reference, they visit the same states to the
+/// last bit, and the simulator's samples give the summary's minimum and relaxation count. Both
+/// barrier modes, with and without the feasibility layer, an adaptive and a fixed-step method.
+#[wasm_bindgen_test(unsupported = test)]
+fn the_simulator_and_run_episode_step_the_same_loop() {
+    use dcbf_core::closed_loop::{run_episode, EpisodeGrid};
+    use dcbf_core::hocbf::BarrierMode;
+    use dcbf_core::safety::Safety;
+    let cs = CaseStudy {
+        periods: 30,
+        ..CaseStudy::default()
+    };
+    let safeties = [
+        Safety::default(),
+        Safety {
+            feasibility: None,
+            ..Safety::default()
+        },
+        Safety {
+            barrier: BarrierMode::Footprint,
+            ..Safety::default()
+        },
+    ];
+    let methods = [
+        Method::Dopri5(Dopri5Options::default()),
+        Method::Rk4 { substeps: 2 },
+    ];
+    let names = ["adversarial", "random", "saturate-left", "zero"];
+    let mut compared = 0;
+    for (k, safety) in safeties.iter().enumerate() {
+        let scenarios = dcbf_core::scenario::sample_scenarios(&cs, safety, 2, 40 + k as u64);
+        for (scenario, (method, name)) in scenarios.iter().cycle().zip(
+            methods
+                .iter()
+                .flat_map(|m| names.iter().map(move |n| (m, n))),
+        ) {
+            let cfg = SimConfig {
+                case: cs.clone(),
+                lidar: LidarConfig::default(),
+                method: *method,
+                controller: Controller::Dcbf,
+                safety: safety.clone(),
+            };
+            let mut sim =
+                Simulation::new(cfg, scenario, ReferenceSpec::named(name).unwrap()).unwrap();
+            sim.run().unwrap();
+
+            let obstacles = scenario.obstacles();
+            let mut filter = cs.safety_filter(safety, &obstacles);
+            let mut reference = ReferenceSpec::named(name)
+                .unwrap()
+                .build(&cs, scenario)
+                .unwrap();
+            let disks: Vec<_> = obstacles.iter().map(|&o| cs.disk(o)).collect();
+            let z0: Vec<f64> = scenario
+                .start
+                .x
+                .iter()
+                .chain(&scenario.start.u)
+                .copied()
+                .collect();
+            let grid = EpisodeGrid {
+                t0: 0.0,
+                dt: cs.dt,
+                periods: cs.periods,
+                sample_dt: cs.sample_dt,
+            };
+            let mut integrator = safety.integrator(*method).unwrap();
+            let summary = run_episode(
+                &cs.bicycle(),
+                Some(&mut filter),
+                &mut reference,
+                &disks,
+                &cs.bounds(),
+                &z0,
+                grid,
+                &mut integrator,
+            )
+            .unwrap();
+
+            let what = format!("{name}, {method:?}, {:?}", safety.barrier);
+            let bits = |z: &[f64]| z.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(sim.state()), bits(&summary.final_state), "{what}");
+            assert_eq!(sim.stats(), summary.stats, "{what}");
+            let m = sim.metrics();
+            assert_eq!(m.min_b, summary.min_b, "{what}");
+            assert_eq!(m.relaxed_evals, summary.relaxed_evals, "{what}");
+            assert_eq!(sim.samples().len(), summary.samples, "{what}");
+            compared += 1;
+        }
+    }
+    assert_eq!(compared, safeties.len() * methods.len() * names.len());
 }

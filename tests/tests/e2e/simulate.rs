@@ -629,8 +629,8 @@ fn the_footprint_mode_checks_its_start_set_and_writes_the_corners_minimum() {
 fn the_saturating_references_parse_and_steer_to_their_side() {
     use dcbf_trainer::ReferenceArg;
     for (text, arg) in [
-        ("saturate-left", ReferenceArg::SaturateLeft),
-        ("saturate-right", ReferenceArg::SaturateRight),
+        ("saturate-left", ReferenceArg::Named("saturate-left")),
+        ("saturate-right", ReferenceArg::Named("saturate-right")),
     ] {
         let parsed: ReferenceArg = text.parse().unwrap();
         assert_eq!(parsed, arg);

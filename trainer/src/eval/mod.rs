@@ -199,7 +199,7 @@ pub fn run_with_notes(
     let adaptive = crate::SolverKind::Dopri5.method(1)?;
     for &c in &args.controllers {
         let (controller, reference) = match c {
-            ControllerKind::Nmpc => (Controller::Nmpc(NmpcConfig::default()), ReferenceArg::Zero),
+            ControllerKind::Nmpc => (Controller::Nmpc(NmpcConfig::default()), ReferenceArg::ZERO),
             ControllerKind::Node => (
                 Controller::NeuralOde,
                 ReferenceArg::Model(args.models.join("node")),
