@@ -57,6 +57,66 @@ impl Sample {
     }
 }
 
+/// What a run of audited samples adds up to, folded one sample at a time: the one summary of a
+/// bicycle episode's samples, behind [`EpisodeMetrics::from_samples`] and the page's per-round
+/// readings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SampleTally {
+    /// Samples folded.
+    pub samples: usize,
+    /// Smallest `b`, m² (+∞ before the first sample).
+    pub min_b: f64,
+    /// When, s.
+    pub min_b_time: f64,
+    /// Smallest `b_q` of the barrier mode's items, m².
+    pub min_b_items: f64,
+    /// Samples with `b < 0`.
+    pub unsafe_samples: usize,
+    /// Samples at which the ego's rectangle overlapped an obstacle's.
+    pub contact_samples: usize,
+    /// Samples at which the QP was relaxed.
+    pub relaxed_samples: usize,
+    /// Largest slack seen.
+    pub max_slack: f64,
+    /// Largest distance of `u` outside its bounds.
+    pub max_bound_violation: f64,
+}
+
+impl Default for SampleTally {
+    fn default() -> Self {
+        Self {
+            samples: 0,
+            min_b: f64::INFINITY,
+            min_b_time: 0.0,
+            min_b_items: f64::INFINITY,
+            unsafe_samples: 0,
+            contact_samples: 0,
+            relaxed_samples: 0,
+            max_slack: 0.0,
+            max_bound_violation: 0.0,
+        }
+    }
+}
+
+impl SampleTally {
+    /// Folds `s`, with the obstacles' rectangles at its time and its control's distance outside
+    /// the bounds.
+    pub fn add(&mut self, s: &Sample, ego: EgoShape, obstacles: &[Rect], bound_violation: f64) {
+        self.samples += 1;
+        if s.b < self.min_b {
+            self.min_b = s.b;
+            self.min_b_time = s.t;
+        }
+        self.min_b_items = self.min_b_items.min(s.b_items);
+        self.unsafe_samples += usize::from(s.b < 0.0);
+        let ego_rect = ego.rect(&s.x);
+        self.contact_samples += usize::from(obstacles.iter().any(|r| rects_overlap(&ego_rect, r)));
+        self.relaxed_samples += usize::from(s.relaxed);
+        self.max_slack = self.max_slack.max(s.slack);
+        self.max_bound_violation = self.max_bound_violation.max(bound_violation);
+    }
+}
+
 /// What one episode did.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeMetrics {
@@ -153,6 +213,19 @@ pub struct EgoShape {
     pub width: f64,
 }
 
+impl EgoShape {
+    /// The ego's rectangle at `x = (px, py, θ, v)`.
+    pub fn rect(&self, x: &[f64; 4]) -> Rect {
+        Rect {
+            cx: x[0],
+            cy: x[1],
+            heading: x[2],
+            length: self.length,
+            width: self.width,
+        }
+    }
+}
+
 impl EpisodeMetrics {
     /// The metrics of `samples`, with the obstacles' rectangles at each sample from
     /// `obstacle_rects(t)`, the relaxation count from the integrator's right-hand side and the
@@ -166,18 +239,22 @@ impl EpisodeMetrics {
         relaxed_evals: usize,
         step_times: &[f64],
     ) -> Self {
+        let mut tally = SampleTally::default();
+        for s in samples {
+            tally.add(s, ego, &obstacle_rects(s.t), bound_violation(&s.u));
+        }
         let mut m = Self {
-            min_b: f64::INFINITY,
-            min_b_items: f64::INFINITY,
+            min_b: tally.min_b,
+            min_b_items: tally.min_b_items,
             uncertified_periods: 0,
             min_certificate: None,
-            min_b_time: 0.0,
-            collided: false,
-            relaxed_samples: 0,
+            min_b_time: tally.min_b_time,
+            collided: tally.contact_samples > 0,
+            relaxed_samples: tally.relaxed_samples,
             relaxed_steps: 0,
             relaxed_evals,
-            max_slack: 0.0,
-            max_bound_violation: 0.0,
+            max_slack: tally.max_slack,
+            max_bound_violation: tally.max_bound_violation,
             overtaken: false,
             final_gap: f64::NAN,
             step_time_median: quantile(step_times, 0.5),
@@ -185,28 +262,6 @@ impl EpisodeMetrics {
             fallbacks: 0,
             diverged: None,
         };
-        for s in samples {
-            if s.b < m.min_b {
-                m.min_b = s.b;
-                m.min_b_time = s.t;
-            }
-            m.min_b_items = m.min_b_items.min(s.b_items);
-            let ego_rect = Rect {
-                cx: s.x[0],
-                cy: s.x[1],
-                heading: s.x[2],
-                length: ego.length,
-                width: ego.width,
-            };
-            if !m.collided {
-                m.collided = obstacle_rects(s.t)
-                    .iter()
-                    .any(|r| rects_overlap(&ego_rect, r));
-            }
-            m.relaxed_samples += usize::from(s.relaxed);
-            m.max_slack = m.max_slack.max(s.slack);
-            m.max_bound_violation = m.max_bound_violation.max(bound_violation(&s.u));
-        }
         if let Some(last) = samples.last() {
             m.final_gap = last.x[0] - last.obstacle[0];
             m.overtaken = m.final_gap > (ego.length + obstacle_length) / 2.0;
@@ -260,6 +315,58 @@ mod tests {
         assert_eq!(quantile(&v, 1.0), Some(100.0));
         assert_eq!(quantile(&[], 0.5), None);
         assert_eq!(quantile(&[3.0], 0.99), Some(3.0));
+    }
+
+    #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
+    fn a_tally_counts_what_the_episode_metrics_report() {
+        let ego = EgoShape {
+            length: 5.0,
+            width: 2.0,
+        };
+        // The ego drives through a vehicle parked at x = 0: b < 0 and contact in the middle.
+        let samples: Vec<Sample> = (0..11)
+            .map(|k| {
+                let px = -10.0 + 2.0 * f64::from(k);
+                Sample {
+                    t: 0.01 * f64::from(k),
+                    x: [px, 0.0, 0.0, 20.0],
+                    u: [0.0, if k == 3 { 6.5 } else { 0.0 }],
+                    obstacle: [0.0, 0.0],
+                    b: px * px - 49.0,
+                    b_items: px * px - 50.0,
+                    relaxed: k == 5,
+                    slack: if k == 5 { 0.25 } else { 0.0 },
+                    active: 0,
+                }
+            })
+            .collect();
+        let vehicle = Rect {
+            cx: 0.0,
+            cy: 0.0,
+            heading: 0.0,
+            length: 5.0,
+            width: 2.0,
+        };
+        let violation = |u: &[f64; 2]| (u[1].abs() - 6.0).max(0.0);
+        let mut tally = SampleTally::default();
+        for s in &samples {
+            tally.add(s, ego, &[vehicle], violation(&s.u));
+        }
+        // |px| < 7 at px = -6 ... 6 (7 samples); rectangles overlap for |px| < 5 (5 samples).
+        assert_eq!(tally.samples, 11);
+        assert_eq!(tally.unsafe_samples, 7);
+        assert_eq!(tally.contact_samples, 5);
+        assert_eq!((tally.min_b, tally.min_b_time), (-49.0, 0.05));
+        assert_eq!(tally.min_b_items, -50.0);
+        assert_eq!((tally.relaxed_samples, tally.max_slack), (1, 0.25));
+        assert_eq!(tally.max_bound_violation, 0.5);
+        let m =
+            EpisodeMetrics::from_samples(&samples, ego, |_| vec![vehicle], 5.0, violation, 0, &[]);
+        assert!(m.collided);
+        assert_eq!((m.min_b, m.min_b_time, m.min_b_items), (-49.0, 0.05, -50.0));
+        assert_eq!((m.relaxed_samples, m.max_slack), (1, 0.25));
+        assert_eq!(m.max_bound_violation, 0.5);
+        assert!(m.overtaken && m.final_gap == 10.0);
     }
 
     #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]

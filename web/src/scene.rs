@@ -25,12 +25,13 @@ use crate::readings::{
     GainsReading, ItemReading, Pose, QpPanel, QpStatusReading, RowsReading, Tally, VehicleReading,
 };
 use dcbf_core::config::CaseStudy;
+use dcbf_core::filter::ControlBounds;
 use dcbf_core::filter::QpView;
 use dcbf_core::geometry::{rects_overlap, Rect};
 use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::lidar::LidarConfig;
-use dcbf_core::metrics::Sample;
+use dcbf_core::metrics::{EgoShape, Sample, SampleTally};
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::policy::Policy;
 use dcbf_core::safety::Safety;
@@ -111,19 +112,13 @@ struct Car {
     held: Vec<f64>,
     /// Time of each of the last control periods (the LiDAR cast and the integration), ms.
     step_ms: VecDeque<f64>,
-    /// Smallest recorded `b` since the round started.
-    min_b: f64,
-    /// Smallest recorded `b_q` of the barrier mode's items (the corners' in footprint mode).
-    min_b_items: f64,
-    /// Recorded samples at which the ego's rectangle touched the preceding vehicle's.
-    contacts: usize,
-    /// Recorded samples with `b < 0`.
-    unsafe_samples: usize,
+    /// The round's recorded samples, folded (minima, samples with `b < 0`, contacts with the
+    /// vehicle as it was at each sample, relaxations).
+    tally: SampleTally,
     /// The ego's length and width, m.
-    ego: [f64; 2],
-    /// Recorded samples whose QP was relaxed, and the largest slack.
-    relaxed: usize,
-    max_slack: f64,
+    ego: EgoShape,
+    /// The control bounds.
+    bounds: ControlBounds,
     /// The filter's answer at the current state right after a live change (a drop), until the
     /// next period runs.
     live: Option<Sample>,
@@ -137,8 +132,8 @@ fn tally_plus(tally: Tally, car: &Car) -> Tally {
     Tally {
         rounds: tally.rounds + usize::from(ran),
         samples: tally.samples + if ran { car.sim.samples().len() } else { 0 },
-        unsafe_samples: tally.unsafe_samples + car.unsafe_samples,
-        contacts: tally.contacts + car.contacts,
+        unsafe_samples: tally.unsafe_samples + car.tally.unsafe_samples,
+        contacts: tally.contacts + car.tally.contact_samples,
     }
 }
 
@@ -178,13 +173,12 @@ impl Car {
             held: sim.scan().to_vec(),
             sim,
             step_ms: VecDeque::with_capacity(STEP_TIMES_KEPT),
-            min_b: f64::INFINITY,
-            min_b_items: f64::INFINITY,
-            contacts: 0,
-            unsafe_samples: 0,
-            ego: [shared.case.ego_length, shared.case.ego_width],
-            relaxed: 0,
-            max_slack: 0.0,
+            tally: SampleTally::default(),
+            ego: EgoShape {
+                length: shared.case.ego_length,
+                width: shared.case.ego_width,
+            },
+            bounds: shared.case.bounds(),
             live: None,
             error: None,
         };
@@ -220,11 +214,7 @@ impl Car {
     fn account(&mut self, from: usize) {
         let o = self.sim.obstacles()[0];
         for s in &self.sim.samples()[from..] {
-            self.min_b = self.min_b.min(s.b);
-            self.min_b_items = self.min_b_items.min(s.b_items);
-            if s.b < 0.0 {
-                self.unsafe_samples += 1;
-            }
+            // The vehicle where it was at the sample (a drag moves it only from then on).
             let vehicle = Rect {
                 cx: s.obstacle[0],
                 cy: s.obstacle[1],
@@ -232,24 +222,8 @@ impl Car {
                 length: o.length,
                 width: o.width,
             };
-            if rects_overlap(&self.rect(&s.x), &vehicle) {
-                self.contacts += 1;
-            }
-            if s.relaxed {
-                self.relaxed += 1;
-                self.max_slack = self.max_slack.max(s.slack);
-            }
-        }
-    }
-
-    /// The ego's rectangle at state `x`.
-    fn rect(&self, x: &[f64; 4]) -> Rect {
-        Rect {
-            cx: x[0],
-            cy: x[1],
-            heading: x[2],
-            length: self.ego[0],
-            width: self.ego[1],
+            self.tally
+                .add(s, self.ego, &[vehicle], self.bounds.violation(&s.u));
         }
     }
 
@@ -257,7 +231,7 @@ impl Car {
     /// it is now.
     fn contact_at(&self, t: f64) -> bool {
         let s = self.sample_at(t);
-        let ego = self.rect(&s.x);
+        let ego = self.ego.rect(&s.x);
         self.sim
             .obstacle_rects(s.t)
             .iter()
@@ -528,16 +502,16 @@ impl Scene {
                         a: s.u[1],
                     },
                     b: c.sim.barrier_at(&s.x, s.t),
-                    min_b: c.min_b,
-                    min_b_items: c.min_b_items,
+                    min_b: c.tally.min_b,
+                    min_b_items: c.tally.min_b_items,
                     qp: QpStatusReading {
                         relaxed: q.relaxed,
                         slack: q.slack,
-                        relaxed_samples: c.relaxed,
-                        max_slack: c.max_slack,
+                        relaxed_samples: c.tally.relaxed_samples,
+                        max_slack: c.tally.max_slack,
                     },
                     contacts: ContactReading {
-                        samples: c.contacts,
+                        samples: c.tally.contact_samples,
                         touching: c.contact_at(t),
                     },
                     error: c.error.clone(),
