@@ -10,7 +10,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use dcbf_core::closed_loop::Synthesized;
 use dcbf_core::integrator::Dopri5Options;
 use dcbf_core::prelude::*;
-use dcbf_core::qp::{backward, QpGrad};
+use dcbf_core::qp::{backward, OwnedQp, QpGrad};
 use dcbf_core::reference::Reference;
 use std::hint::black_box;
 
@@ -50,31 +50,17 @@ fn qp(c: &mut Criterion) {
     let mut filter = DcbfFilter::new(f.rows.clone(), f.cs.bounds(), f.cs.params());
     filter.filter(&f.x, &f.u, 0.0, &f.y).unwrap();
     let row = &filter.last_rows[0];
-    let mut g: Vec<f64> = row.a.iter().map(|a| -a).collect();
-    let mut h = vec![row.c];
-    let mut kinds = vec![RowKind::Safety];
+    // The filter's QP: its dCBF row, then `lo ≤ u + ... ≤ hi` as the four bound rows.
+    let mut qp = OwnedQp::new(vec![1.0, 1.0], f.y.to_vec());
+    let neg_a: Vec<f64> = row.a.iter().map(|a| -a).collect();
+    qp.push_row(&neg_a, row.c, RowKind::Safety);
     for i in 0..2 {
         let (lo, hi) = (f.cs.bounds().lower[i], f.cs.bounds().upper[i]);
-        g.extend([
-            if i == 0 { 1.0 } else { 0.0 },
-            if i == 1 { 1.0 } else { 0.0 },
-        ]);
-        h.push(hi - f.u[i]);
-        g.extend([
-            if i == 0 { -1.0 } else { 0.0 },
-            if i == 1 { -1.0 } else { 0.0 },
-        ]);
-        h.push(f.u[i] - lo);
-        kinds.extend([RowKind::Hard, RowKind::Hard]);
+        let e = |s: f64| -> [f64; 2] { std::array::from_fn(|j| if j == i { s } else { 0.0 }) };
+        qp.push_row(&e(1.0), hi - f.u[i], RowKind::Hard);
+        qp.push_row(&e(-1.0), f.u[i] - lo, RowKind::Hard);
     }
-    let weights = [1.0, 1.0];
-    let p = QpProblem {
-        weights: &weights,
-        y: &f.y,
-        g: &g,
-        h: &h,
-        kinds: &kinds,
-    };
+    let p = qp.view();
     let mut dense = DenseQp::new();
     let mut sol = QpSolution::default();
     dense.solve(&p, &mut sol).unwrap();

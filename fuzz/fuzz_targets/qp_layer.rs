@@ -19,33 +19,12 @@ use dcbf_core::filter::{ControlBounds, DcbfFilter};
 use dcbf_core::hocbf::{BicycleDisk, DcbfRow, DcbfRowGrad, HocbfParams, RowSource};
 use dcbf_core::obstacle::Obstacle;
 use dcbf_core::qp::{
-    backward, loosened_slack, ClarabelQp, DenseQp, QpGrad, QpProblem, QpSolution, QpSolver,
+    backward, loosened_slack, ClarabelQp, DenseQp, OwnedQp, QpGrad, QpSolution, QpSolver,
     QpStatus, RowKind,
 };
 use dcbf_core::system::Bicycle;
 use dcbf_fuzz::{any_f64, f64_in, finite_f64};
 use libfuzzer_sys::fuzz_target;
-
-#[derive(Clone, Debug)]
-struct Prob {
-    w: Vec<f64>,
-    y: Vec<f64>,
-    g: Vec<f64>,
-    h: Vec<f64>,
-    kinds: Vec<RowKind>,
-}
-
-impl Prob {
-    fn view(&self) -> QpProblem<'_> {
-        QpProblem {
-            weights: &self.w,
-            y: &self.y,
-            g: &self.g,
-            h: &self.h,
-            kinds: &self.kinds,
-        }
-    }
-}
 
 /// A number of a well-scaled problem (`|v| ≤ 10`, often a round one so rows coincide) or any
 /// number at all.
@@ -75,7 +54,7 @@ fn len(u: &mut Unstructured<'_>, right: usize) -> Result<usize> {
     })
 }
 
-fn problem(u: &mut Unstructured<'_>, well: bool) -> Result<Prob> {
+fn problem(u: &mut Unstructured<'_>, well: bool) -> Result<OwnedQp> {
     let n = if u.ratio(1u8, 40)? {
         *u.choose(&[0, 9])?
     } else if u.ratio(1u8, 4)? {
@@ -148,7 +127,7 @@ fn problem(u: &mut Unstructured<'_>, well: bool) -> Result<Prob> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(Prob { w, y, g, h, kinds })
+    Ok(OwnedQp { weights: w, y, g, h, kinds })
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -159,16 +138,16 @@ fn norm(a: &[f64]) -> f64 {
     dot(a, a).sqrt()
 }
 
-fn objective(p: &Prob, yhat: &[f64]) -> f64 {
-    p.w.iter()
+fn objective(p: &OwnedQp, yhat: &[f64]) -> f64 {
+    p.weights.iter()
         .zip(yhat.iter().zip(&p.y))
         .map(|(w, (a, b))| 0.5 * w * (a - b) * (a - b))
         .sum()
 }
 
 /// What every solver answer must satisfy: finite numbers, sizes, `λ ≥ 0`, `s* ≥ 0`.
-fn check_solution(name: &str, p: &Prob, sol: &QpSolution) {
-    let (n, r) = (p.w.len(), p.h.len());
+fn check_solution(name: &str, p: &OwnedQp, sol: &QpSolution) {
+    let (n, r) = (p.weights.len(), p.h.len());
     assert_eq!(sol.yhat.len(), n, "{name}: yhat length");
     assert_eq!(sol.lambda.len(), r, "{name}: lambda length");
     assert!(
@@ -191,8 +170,8 @@ fn check_solution(name: &str, p: &Prob, sol: &QpSolution) {
 /// On a well-scaled problem: primal feasibility (of the loosened rows when relaxed) to `tol`
 /// and stationarity `H(ŷ − y) + Gᵀλ = 0` to `100 tol`, both relative to the terms' sizes (an
 /// interior-point method earns a looser `tol` than the exact active-set one).
-fn check_kkt(name: &str, p: &Prob, sol: &QpSolution, tol: f64) {
-    let n = p.w.len();
+fn check_kkt(name: &str, p: &OwnedQp, sol: &QpSolution, tol: f64) {
+    let n = p.weights.len();
     let shift = match sol.status {
         QpStatus::Solved => 0.0,
         QpStatus::Relaxed { slack } => loosened_slack(slack),
@@ -217,8 +196,8 @@ fn check_kkt(name: &str, p: &Prob, sol: &QpSolution, tol: f64) {
     let lam_scale = sol.lambda.iter().fold(0.0_f64, |m, l| m.max(l.abs()));
     for j in 0..n {
         let gt_l: f64 = (0..p.h.len()).map(|i| p.g[i * n + j] * sol.lambda[i]).sum();
-        let res = p.w[j] * (sol.yhat[j] - p.y[j]) + gt_l;
-        let scale = 1.0 + p.w[j] * (sol.yhat[j].abs() + p.y[j].abs()) + 10.0 * lam_scale;
+        let res = p.weights[j] * (sol.yhat[j] - p.y[j]) + gt_l;
+        let scale = 1.0 + p.weights[j] * (sol.yhat[j].abs() + p.y[j].abs()) + 10.0 * lam_scale;
         assert!(
             res.abs() <= 100.0 * tol * scale,
             "{name}: stationarity residual {res} in component {j}\n{p:?}\n{sol:?}"
@@ -230,8 +209,8 @@ fn check_kkt(name: &str, p: &Prob, sol: &QpSolution, tol: f64) {
 /// point `z` has `f(z) ≥ f(ŷ) − Σ λᵢ (Gᵢz − hᵢ)⁺` (up to ŷ's complementarity residual), so
 /// Clarabel's point may not beat it by more than that. Clarabel in turn must be close to
 /// optimal (interior point on a near-degenerate problem: `1e-3` relative).
-fn check_optimal(p: &Prob, dense: &QpSolution, clarabel: &QpSolution) {
-    let n = p.w.len();
+fn check_optimal(p: &OwnedQp, dense: &QpSolution, clarabel: &QpSolution) {
+    let n = p.weights.len();
     let (fd, fc) = (objective(p, &dense.yhat), objective(p, &clarabel.yhat));
     let mut bound = 1e-7 * (1.0 + fd.abs());
     for i in 0..p.h.len() {
@@ -278,7 +257,7 @@ fn qp(u: &mut Unstructured<'_>) -> Result<()> {
             again.yhat, sol.yhat,
             "dense solver depends on its previous call"
         );
-        let grad: Vec<f64> = (0..p.w.len())
+        let grad: Vec<f64> = (0..p.weights.len())
             .map(|_| finite_f64(u, 10.0))
             .collect::<Result<_>>()?;
         let mut out = QpGrad::new();
@@ -298,7 +277,7 @@ fn qp(u: &mut Unstructured<'_>) -> Result<()> {
         }
     }
     // Clarabel is slower: only small problems, and only some of them.
-    if p.w.len() <= 4 && p.h.len() <= 8 && u.ratio(1u8, 2)? {
+    if p.weights.len() <= 4 && p.h.len() <= 8 && u.ratio(1u8, 2)? {
         let mut clarabel = ClarabelQp::new();
         let mut csol = QpSolution::new();
         if clarabel.solve(&view, &mut csol).is_ok() {
@@ -367,6 +346,7 @@ fn filter(u: &mut Unstructured<'_>) -> Result<()> {
         lower: vec![-delta, -accel],
         upper: vec![delta, accel],
         gain: num(u, well, 0.5, 5.0)?,
+        margin: num(u, well, 0.0, 0.4)?,
     };
     if !well && u.ratio(1u8, 8)? {
         bounds.lower = vec_of(u, 2, false, -1.0, 0.0)?;

@@ -58,5 +58,5 @@ pub use backward::{backward, QpGrad, BACKWARD_ACTIVE_REL};
 pub use clarabel::ClarabelQp;
 pub use dense::{DenseQp, DENSE_MAX_N};
 pub use error::QpError;
-pub use problem::{loosened_slack, QpProblem, QpSolver, RowKind};
+pub use problem::{loosened_slack, OwnedQp, QpProblem, QpSolver, RowKind};
 pub use solution::{QpSolution, QpStatus};

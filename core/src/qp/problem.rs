@@ -29,6 +29,62 @@ pub struct QpProblem<'a> {
     pub kinds: &'a [RowKind],
 }
 
+/// A QP that owns its data, for a caller that builds its rows (tests, fuzz targets, benches, the
+/// Python package's batches), viewed as a [`QpProblem`] to solve.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OwnedQp {
+    /// Diagonal of `H`.
+    pub weights: Vec<f64>,
+    /// The reference `y`.
+    pub y: Vec<f64>,
+    /// `G`, row-major.
+    pub g: Vec<f64>,
+    /// `h`.
+    pub h: Vec<f64>,
+    /// Kind of each row.
+    pub kinds: Vec<RowKind>,
+}
+
+impl OwnedQp {
+    /// The problem `minimise ½ (ŷ − y)ᵀ diag(weights) (ŷ − y)` with no rows yet.
+    pub fn new(weights: Vec<f64>, y: Vec<f64>) -> Self {
+        Self {
+            weights,
+            y,
+            ..Self::default()
+        }
+    }
+
+    /// Adds the row `g · ŷ ≤ h` of kind `kind`.
+    pub fn push_row(&mut self, g: &[f64], h: f64, kind: RowKind) {
+        self.g.extend_from_slice(g);
+        self.h.push(h);
+        self.kinds.push(kind);
+    }
+
+    /// The borrowed view the solvers take.
+    pub fn view(&self) -> QpProblem<'_> {
+        QpProblem {
+            weights: &self.weights,
+            y: &self.y,
+            g: &self.g,
+            h: &self.h,
+            kinds: &self.kinds,
+        }
+    }
+
+    /// Number of variables.
+    pub fn n(&self) -> usize {
+        self.weights.len()
+    }
+
+    /// Row `i` of `G`.
+    pub fn row(&self, i: usize) -> &[f64] {
+        let n = self.n();
+        &self.g[i * n..(i + 1) * n]
+    }
+}
+
 /// A QP solver: fills `out` (resizing its vectors in place) or returns a typed error.
 pub trait QpSolver {
     /// Solves `p`, relaxing the `Safety` rows when the rows are jointly infeasible.

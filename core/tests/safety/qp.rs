@@ -6,42 +6,15 @@ use rand_chacha::ChaCha8Rng;
 use rand_core::{Rng, SeedableRng};
 use wasm_bindgen_test::wasm_bindgen_test;
 
-/// Owned problem data.
-#[derive(Clone, Debug)]
-struct Prob {
-    w: Vec<f64>,
-    y: Vec<f64>,
-    g: Vec<f64>,
-    h: Vec<f64>,
-    kinds: Vec<RowKind>,
-}
-
-impl Prob {
-    fn view(&self) -> QpProblem<'_> {
-        QpProblem {
-            weights: &self.w,
-            y: &self.y,
-            g: &self.g,
-            h: &self.h,
-            kinds: &self.kinds,
+/// The same problem with the safety rows' right-hand sides loosened by `s`.
+fn loosened(p: &OwnedQp, s: f64) -> OwnedQp {
+    let mut p = p.clone();
+    for (h, k) in p.h.iter_mut().zip(&p.kinds) {
+        if *k == RowKind::Safety {
+            *h += s;
         }
     }
-    fn n(&self) -> usize {
-        self.w.len()
-    }
-    fn row(&self, i: usize) -> &[f64] {
-        &self.g[i * self.n()..(i + 1) * self.n()]
-    }
-    /// The same problem with the safety rows' right-hand sides loosened by `s`.
-    fn loosened(&self, s: f64) -> Prob {
-        let mut p = self.clone();
-        for (h, k) in p.h.iter_mut().zip(&p.kinds) {
-            if *k == RowKind::Safety {
-                *h += s;
-            }
-        }
-        p
-    }
+    p
 }
 
 fn unif(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
@@ -62,7 +35,7 @@ fn norm(a: &[f64]) -> f64 {
 }
 
 /// A dCBF-like problem: n = 2, 1–2 safety rows of norm 10⁰–10³, a non-empty hard box.
-fn dcbf(rng: &mut ChaCha8Rng) -> Prob {
+fn dcbf(rng: &mut ChaCha8Rng) -> OwnedQp {
     let w = vec![unif(rng, 0.1, 10.0), unif(rng, 0.1, 10.0)];
     let y = vec![unif(rng, -5.0, 5.0), unif(rng, -5.0, 5.0)];
     let (mut g, mut h, mut kinds) = (Vec::new(), Vec::new(), Vec::new());
@@ -85,11 +58,17 @@ fn dcbf(rng: &mut ChaCha8Rng) -> Prob {
         h.push(-lo);
         kinds.extend([RowKind::Hard, RowKind::Hard]);
     }
-    Prob { w, y, g, h, kinds }
+    OwnedQp {
+        weights: w,
+        y,
+        g,
+        h,
+        kinds,
+    }
 }
 
 /// A general problem: n in 1..=4, r in 0..=8, hard rows feasible at a random point.
-fn general(rng: &mut ChaCha8Rng) -> Prob {
+fn general(rng: &mut ChaCha8Rng) -> OwnedQp {
     let n = 1 + below(rng, 4);
     let r = below(rng, 9);
     let w: Vec<f64> = (0..n).map(|_| unif(rng, 0.1, 10.0)).collect();
@@ -109,10 +88,16 @@ fn general(rng: &mut ChaCha8Rng) -> Prob {
         h.push(off);
         kinds.push(if hard { RowKind::Hard } else { RowKind::Safety });
     }
-    Prob { w, y, g, h, kinds }
+    OwnedQp {
+        weights: w,
+        y,
+        g,
+        h,
+        kinds,
+    }
 }
 
-fn solve_with(solver: &mut dyn QpSolver, p: &Prob) -> Result<QpSolution, QpError> {
+fn solve_with(solver: &mut dyn QpSolver, p: &OwnedQp) -> Result<QpSolution, QpError> {
     let mut s = QpSolution::new();
     solver.solve(&p.view(), &mut s).map(|()| s)
 }
@@ -179,11 +164,13 @@ fn dense_and_clarabel_agree_on_10k_random_problems() {
 }
 
 /// Checks the KKT conditions of `sol` for `p` (safety rows loosened by `loosen`).
-fn assert_kkt(p: &Prob, sol: &QpSolution, loosen: f64, tol: f64, ctx: &str) {
+fn assert_kkt(p: &OwnedQp, sol: &QpSolution, loosen: f64, tol: f64, ctx: &str) {
     let n = p.n();
-    let p = p.loosened(loosen);
+    let p = loosened(p, loosen);
     let yn = norm(&sol.yhat).max(1.0);
-    let mut stat: Vec<f64> = (0..n).map(|j| p.w[j] * (sol.yhat[j] - p.y[j])).collect();
+    let mut stat: Vec<f64> = (0..n)
+        .map(|j| p.weights[j] * (sol.yhat[j] - p.y[j]))
+        .collect();
     let scale = norm(&stat)
         + 1.0
         + (0..p.h.len())
@@ -238,7 +225,7 @@ fn kkt_conditions_hold_on_random_problems() {
 }
 
 /// Brute force for n = 2: the KKT point among all active sets of size ≤ 2.
-fn brute_force(p: &Prob) -> Option<Vec<f64>> {
+fn brute_force(p: &OwnedQp) -> Option<Vec<f64>> {
     let r = p.h.len();
     let mut sets: Vec<Vec<usize>> = vec![vec![]];
     sets.extend((0..r).map(|i| vec![i]));
@@ -251,7 +238,7 @@ fn brute_force(p: &Prob) -> Option<Vec<f64>> {
         let k = set.len();
         let s = |a: usize, b: usize| -> f64 {
             (0..2)
-                .map(|j| p.row(set[a])[j] * p.row(set[b])[j] / p.w[j])
+                .map(|j| p.row(set[a])[j] * p.row(set[b])[j] / p.weights[j])
                 .sum()
         };
         let rhs: Vec<f64> = set.iter().map(|&i| dot(p.row(i), &p.y) - p.h[i]).collect();
@@ -274,14 +261,14 @@ fn brute_force(p: &Prob) -> Option<Vec<f64>> {
         }
         let mut yh = p.y.clone();
         for (a, &i) in set.iter().enumerate() {
-            for ((yj, gj), wj) in yh.iter_mut().zip(p.row(i)).zip(&p.w) {
+            for ((yj, gj), wj) in yh.iter_mut().zip(p.row(i)).zip(&p.weights) {
                 *yj -= gj * lam[a] / wj;
             }
         }
         let feasible =
             (0..r).all(|i| dot(p.row(i), &yh) - p.h[i] <= 1e-12 * (norm(p.row(i)) + p.h[i].abs()));
         let obj: f64 = (0..2)
-            .map(|j| 0.5 * p.w[j] * (yh[j] - p.y[j]).powi(2))
+            .map(|j| 0.5 * p.weights[j] * (yh[j] - p.y[j]).powi(2))
             .sum();
         if feasible && best.as_ref().is_none_or(|(b, _)| obj < *b) {
             best = Some((obj, yh));
@@ -297,8 +284,8 @@ fn scaled_safety_row_matches_brute_force() {
     let mut checked = 0;
     for _ in 0..2_000 {
         let th = unif(&mut rng, 0.0, std::f64::consts::TAU);
-        let p = Prob {
-            w: vec![unif(&mut rng, 0.1, 10.0), unif(&mut rng, 0.1, 10.0)],
+        let p = OwnedQp {
+            weights: vec![unif(&mut rng, 0.1, 10.0), unif(&mut rng, 0.1, 10.0)],
             y: vec![unif(&mut rng, -2.0, 2.0), unif(&mut rng, -2.0, 2.0)],
             g: vec![
                 1e3 * th.cos(),
@@ -337,7 +324,7 @@ fn scaled_safety_row_matches_brute_force() {
 }
 
 /// A problem with `active` rows clearly active (λ ≫ 0) and two rows clearly slack.
-fn nondegenerate(rng: &mut ChaCha8Rng, n: usize, active: usize) -> Prob {
+fn nondegenerate(rng: &mut ChaCha8Rng, n: usize, active: usize) -> OwnedQp {
     loop {
         let w: Vec<f64> = (0..n).map(|_| unif(rng, 0.3, 3.0)).collect();
         // Pick the solution and multipliers, then y from stationarity.
@@ -363,8 +350,8 @@ fn nondegenerate(rng: &mut ChaCha8Rng, n: usize, active: usize) -> Prob {
                 RowKind::Hard
             });
         }
-        let p = Prob {
-            w,
+        let p = OwnedQp {
+            weights: w,
             y: yy,
             g,
             h,
@@ -382,20 +369,26 @@ fn nondegenerate(rng: &mut ChaCha8Rng, n: usize, active: usize) -> Prob {
     }
 }
 
-fn fd_check(p: &Prob, c: &[f64], ctx: &str) {
+fn fd_check(p: &OwnedQp, c: &[f64], ctx: &str) {
     fd_check_with_floor(p, c, ctx, 1e-3);
 }
 
 /// `fd_check` with the absolute floor of the tolerance at `floor` times 1e-5 times the largest
 /// gradient component.
-fn fd_check_with_floor(p: &Prob, c: &[f64], ctx: &str, floor: f64) {
+fn fd_check_with_floor(p: &OwnedQp, c: &[f64], ctx: &str, floor: f64) {
     fd_check_except(p, c, ctx, floor, |_, _| false);
 }
 
 /// [`fd_check_with_floor`] skipping the entries `skip(field, k)` says.
-fn fd_check_except(p: &Prob, c: &[f64], ctx: &str, floor: f64, skip: impl Fn(&str, usize) -> bool) {
+fn fd_check_except(
+    p: &OwnedQp,
+    c: &[f64],
+    ctx: &str,
+    floor: f64,
+    skip: impl Fn(&str, usize) -> bool,
+) {
     let mut dense = DenseQp::new();
-    let loss = |q: &Prob| -> f64 {
+    let loss = |q: &OwnedQp| -> f64 {
         let mut d = DenseQp::new();
         dot(&solve_with(&mut d, q).expect("fd solve").yhat, c)
     };
@@ -406,12 +399,12 @@ fn fd_check_except(p: &Prob, c: &[f64], ctx: &str, floor: f64, skip: impl Fn(&st
         .iter()
         .flat_map(|v| v.iter())
         .fold(0.0_f64, |m, v| m.max(v.abs()));
-    type Field = fn(&mut Prob) -> &mut Vec<f64>;
+    type Field = fn(&mut OwnedQp) -> &mut Vec<f64>;
     let fields: [(&str, Field, &Vec<f64>); 4] = [
         ("y", |q| &mut q.y, &grad.dy),
         ("g", |q| &mut q.g, &grad.dg),
         ("h", |q| &mut q.h, &grad.dh),
-        ("w", |q| &mut q.w, &grad.dweights),
+        ("w", |q| &mut q.weights, &grad.dweights),
     ];
     for (name, field, an) in fields {
         for (k, &an_k) in an.iter().enumerate() {
@@ -449,7 +442,7 @@ fn backward_matches_central_finite_differences() {
     }
 }
 
-fn grad_of(p: &Prob, c: &[f64]) -> QpGrad {
+fn grad_of(p: &OwnedQp, c: &[f64]) -> QpGrad {
     let sol = solve_with(&mut DenseQp::new(), p).expect("solve");
     let mut grad = QpGrad::new();
     backward(&p.view(), &sol, c, &mut grad).expect("backward");
@@ -463,8 +456,8 @@ fn grad_of(p: &Prob, c: &[f64]) -> QpGrad {
 fn degenerate_active_sets_give_finite_gradients() {
     let hard2 = vec![RowKind::Hard; 2];
     // Active with λ = 0: y on the boundary.
-    let weak = Prob {
-        w: vec![1.0, 2.0],
+    let weak = OwnedQp {
+        weights: vec![1.0, 2.0],
         y: vec![1.0, 0.5],
         g: vec![1.0, 0.0],
         h: vec![1.0],
@@ -477,8 +470,8 @@ fn degenerate_active_sets_give_finite_gradients() {
         g.dy
     );
     // Two identical active rows: ŷ = (1, y₂), so ∂L/∂y = (0, c₂).
-    let twin = Prob {
-        w: vec![1.0, 1.0],
+    let twin = OwnedQp {
+        weights: vec![1.0, 1.0],
         y: vec![2.0, 0.5],
         g: vec![1.0, 0.0, 1.0, 0.0],
         h: vec![1.0, 1.0],
@@ -491,7 +484,7 @@ fn degenerate_active_sets_give_finite_gradients() {
         g.dy
     );
     // Scaled duplicate of a row (norms 1 and 1e3).
-    let scaled_twin = Prob {
+    let scaled_twin = OwnedQp {
         g: vec![1.0, 0.0, 1e3, 0.0],
         h: vec![1.0, 1e3],
         ..twin.clone()
@@ -503,8 +496,8 @@ fn degenerate_active_sets_give_finite_gradients() {
         g.dy
     );
     // Three active rows through one point in 2-D.
-    let three = Prob {
-        w: vec![1.0, 3.0],
+    let three = OwnedQp {
+        weights: vec![1.0, 3.0],
         y: vec![1.0, 1.0],
         g: vec![1.0, 0.0, 0.0, 1.0, 1.0, 1.0],
         h: vec![0.0, 0.0, 0.0],
@@ -521,9 +514,9 @@ fn degenerate_active_sets_give_finite_gradients() {
     assert!(grad.dg.iter().chain(&grad.dy).all(|v| v.is_finite()));
 }
 
-fn base() -> Prob {
-    Prob {
-        w: vec![1.0, 2.0],
+fn base() -> OwnedQp {
+    OwnedQp {
+        weights: vec![1.0, 2.0],
         y: vec![0.5, -0.5],
         g: vec![1.0, 1.0, -1.0, 0.0],
         h: vec![0.2, 1.0],
@@ -531,7 +524,7 @@ fn base() -> Prob {
     }
 }
 
-fn both(p: &Prob) -> [Result<QpSolution, QpError>; 2] {
+fn both(p: &OwnedQp) -> [Result<QpSolution, QpError>; 2] {
     [
         solve_with(&mut DenseQp::new(), p),
         solve_with(&mut ClarabelQp::new(), p),
@@ -540,9 +533,9 @@ fn both(p: &Prob) -> [Result<QpSolution, QpError>; 2] {
 
 #[wasm_bindgen_test(unsupported = test)]
 fn bad_inputs_give_typed_errors() {
-    let cases: Vec<(Prob, QpError)> = vec![
+    let cases: Vec<(OwnedQp, QpError)> = vec![
         (
-            Prob {
+            OwnedQp {
                 y: vec![0.0],
                 ..base()
             },
@@ -553,7 +546,7 @@ fn bad_inputs_give_typed_errors() {
             },
         ),
         (
-            Prob {
+            OwnedQp {
                 g: vec![1.0; 3],
                 ..base()
             },
@@ -564,7 +557,7 @@ fn bad_inputs_give_typed_errors() {
             },
         ),
         (
-            Prob {
+            OwnedQp {
                 kinds: vec![RowKind::Hard],
                 ..base()
             },
@@ -575,8 +568,8 @@ fn bad_inputs_give_typed_errors() {
             },
         ),
         (
-            Prob {
-                w: vec![],
+            OwnedQp {
+                weights: vec![],
                 y: vec![],
                 g: vec![],
                 ..base()
@@ -584,8 +577,8 @@ fn bad_inputs_give_typed_errors() {
             QpError::NoVariables,
         ),
         (
-            Prob {
-                w: vec![1.0, 0.0],
+            OwnedQp {
+                weights: vec![1.0, 0.0],
                 ..base()
             },
             QpError::NonPositiveWeight {
@@ -594,8 +587,8 @@ fn bad_inputs_give_typed_errors() {
             },
         ),
         (
-            Prob {
-                w: vec![-3.0, 1.0],
+            OwnedQp {
+                weights: vec![-3.0, 1.0],
                 ..base()
             },
             QpError::NonPositiveWeight {
@@ -604,7 +597,7 @@ fn bad_inputs_give_typed_errors() {
             },
         ),
         (
-            Prob {
+            OwnedQp {
                 g: vec![1.0, 1.0, -1.0, 0.0, 1.0, 0.0],
                 h: vec![0.2, -1.0, -1.0],
                 kinds: vec![RowKind::Safety, RowKind::Hard, RowKind::Hard],
@@ -613,7 +606,7 @@ fn bad_inputs_give_typed_errors() {
             QpError::HardRowsInfeasible { row: None },
         ),
         (
-            Prob {
+            OwnedQp {
                 g: vec![1.0, 1.0, 0.0, 0.0],
                 h: vec![0.2, -1.0],
                 ..base()
@@ -625,7 +618,7 @@ fn bad_inputs_give_typed_errors() {
         for what in ["weights", "y", "g", "h"] {
             let mut p = base();
             let v = match what {
-                "weights" => &mut p.w,
+                "weights" => &mut p.weights,
                 "y" => &mut p.y,
                 "g" => &mut p.g,
                 _ => &mut p.h,
@@ -648,7 +641,7 @@ fn bad_inputs_give_typed_errors() {
         }
     }
     let mut big = base();
-    big.w = vec![1.0; 9];
+    big.weights = vec![1.0; 9];
     big.y = vec![0.0; 9];
     big.g = vec![1.0; 18];
     assert_eq!(
@@ -712,8 +705,8 @@ fn garbage_never_panics_or_returns_nan() {
             len(&mut rng, r * n),
             len(&mut rng, r),
         );
-        let p = Prob {
-            w: (0..lw).map(|_| pick(&mut rng).abs()).collect(),
+        let p = OwnedQp {
+            weights: (0..lw).map(|_| pick(&mut rng).abs()).collect(),
             y: (0..ly).map(|_| pick(&mut rng)).collect(),
             g: (0..lg).map(|_| pick(&mut rng)).collect(),
             h: (0..lh).map(|_| pick(&mut rng)).collect(),
@@ -775,12 +768,12 @@ fn relaxed_solution_has_minimal_slack() {
             }
         }
         // Slightly less slack is infeasible, slightly more is feasible, for the other solver.
-        let below_s = solve_with(&mut clar, &p.loosened(slack * (1.0 - 1e-4))).expect("clarabel");
+        let below_s = solve_with(&mut clar, &loosened(&p, slack * (1.0 - 1e-4))).expect("clarabel");
         assert!(
             matches!(below_s.status, QpStatus::Relaxed { .. }),
             "{p:?} s*={slack}"
         );
-        let above_s = solve_with(&mut clar, &p.loosened(slack * (1.0 + 1e-4))).expect("clarabel");
+        let above_s = solve_with(&mut clar, &loosened(&p, slack * (1.0 + 1e-4))).expect("clarabel");
         assert_eq!(above_s.status, QpStatus::Solved, "{p:?} s*={slack}");
     }
 }
@@ -842,8 +835,8 @@ fn backward_of_relaxed_solutions_matches_central_finite_differences() {
 /// are the edge's two ends), so central differences average two slopes there.
 #[wasm_bindgen_test(unsupported = test)]
 fn backward_of_a_relaxed_solve_at_a_degenerate_slack_optimum() {
-    let p = Prob {
-        w: vec![1.0, 1.0],
+    let p = OwnedQp {
+        weights: vec![1.0, 1.0],
         y: vec![-0.4274832623212136, -3.9148291648729394],
         g: vec![
             -677.4041554640671,

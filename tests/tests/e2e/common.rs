@@ -53,3 +53,47 @@ pub fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     files.sort();
     files
 }
+
+/// A dataset of 4 expert episodes of 24 periods (3 train, 1 validation).
+pub fn dataset(name: &str) -> PathBuf {
+    let dir = temp_dir(&format!("{name}-data"));
+    trainer(&[
+        "generate",
+        "--out",
+        dir.to_str().unwrap(),
+        "--count",
+        "4",
+        "--periods",
+        "24",
+        "--seed",
+        "3",
+    ])
+    .unwrap();
+    dir
+}
+
+/// `train` on `data` with the tests' small settings (sequences of 5, batches of 4, 2 per epoch).
+pub fn train_args<'a>(
+    data: &'a str,
+    model: &'a str,
+    out: &'a str,
+    epochs: &'a str,
+) -> Vec<&'a str> {
+    vec![
+        "train",
+        "--data",
+        data,
+        "--model",
+        model,
+        "--out",
+        out,
+        "--epochs",
+        epochs,
+        "--seq",
+        "5",
+        "--batch",
+        "4",
+        "--max-batches",
+        "2",
+    ]
+}

@@ -2,45 +2,17 @@
 //! the model visited, keeps the base's validation episode last, retrains, records the round next
 //! to the expert; a rerun resumes; the same seed gives the same model; bad flags are refused.
 
-use super::common::{temp_dir, trainer};
+use super::common::{dataset, temp_dir, train_args, trainer};
 use dcbf_trainer::dataset::load;
 use std::fs;
 
 #[test]
 fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
     let root = temp_dir("dagger");
-    let (data, model) = (root.join("data"), root.join("model"));
+    let data = dataset("dagger");
+    let model = root.join("model");
     let (d, m) = (data.to_str().unwrap(), model.to_str().unwrap());
-    trainer(&[
-        "generate",
-        "--out",
-        d,
-        "--count",
-        "4",
-        "--periods",
-        "24",
-        "--seed",
-        "3",
-    ])
-    .unwrap();
-    trainer(&[
-        "train",
-        "--data",
-        d,
-        "--model",
-        "dcbf",
-        "--out",
-        m,
-        "--epochs",
-        "1",
-        "--seq",
-        "5",
-        "--batch",
-        "4",
-        "--max-batches",
-        "2",
-    ])
-    .unwrap();
+    trainer(&train_args(d, "dcbf", m, "1")).unwrap();
     let run = |out: &str| {
         trainer(&[
             "dagger",
@@ -130,4 +102,5 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
         assert!(e.contains(&flag[2..]), "{flag}: {e}");
     }
     let _ = fs::remove_dir_all(&root);
+    let _ = fs::remove_dir_all(&data);
 }

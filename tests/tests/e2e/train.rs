@@ -8,48 +8,10 @@ use dcbf_trainer::model::policy_net::PolicyNet;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use super::common::{snapshot, trainer};
+use super::common::{dataset, snapshot, train_args, trainer};
 
 fn temp_dir(name: &str) -> PathBuf {
     super::common::temp_dir(&format!("train-{name}"))
-}
-
-/// A dataset of 4 expert episodes of 24 periods (3 train, 1 validation).
-fn dataset(name: &str) -> PathBuf {
-    let dir = temp_dir(&format!("{name}-data"));
-    trainer(&[
-        "generate",
-        "--out",
-        dir.to_str().unwrap(),
-        "--count",
-        "4",
-        "--periods",
-        "24",
-        "--seed",
-        "3",
-    ])
-    .unwrap();
-    dir
-}
-
-fn train_args<'a>(data: &'a str, model: &'a str, out: &'a str, epochs: &'a str) -> Vec<&'a str> {
-    vec![
-        "train",
-        "--data",
-        data,
-        "--model",
-        model,
-        "--out",
-        out,
-        "--epochs",
-        epochs,
-        "--seq",
-        "5",
-        "--batch",
-        "4",
-        "--max-batches",
-        "2",
-    ]
 }
 
 #[test]
