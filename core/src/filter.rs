@@ -23,11 +23,25 @@ pub enum FilterError {
     #[error("QP: {0}")]
     Qp(QpError),
     /// The reference has the wrong length or is not finite.
-    #[error("reference y: {0}")]
-    Reference(String),
+    #[error("reference y: expected {expected} finite numbers, got {got:?}")]
+    Reference {
+        /// Controls of the system.
+        expected: usize,
+        /// What was given.
+        got: Vec<f64>,
+    },
     /// The control bounds do not have one entry per control.
-    #[error("control bounds: {0}")]
-    Bounds(String),
+    #[error(
+        "control bounds: lower has {lower} and upper {upper} entries, expected {expected} (one per control)"
+    )]
+    Bounds {
+        /// Entries of the lower bound.
+        lower: usize,
+        /// Entries of the upper bound.
+        upper: usize,
+        /// Controls of the system.
+        expected: usize,
+    },
 }
 
 // The variants print their cause themselves, so they do not also expose it as `source` (an
@@ -277,24 +291,27 @@ impl<R: RowSource> DcbfFilter<R> {
     /// assert_eq!(filter.solution.yhat, [10.0, 10.0]);
     /// // One rate for two controls is a typed error, not a panic.
     /// let err = filter.filter(&x, &u, 0.0, &[1.0]).unwrap_err();
-    /// assert!(matches!(err, FilterError::Reference(_)));
+    /// assert!(matches!(err, FilterError::Reference { expected: 2, .. }));
     /// # Ok::<(), FilterError>(())
     /// ```
     pub fn filter(&mut self, x: &[f64], u: &[f64], t: f64, y: &[f64]) -> Result<(), FilterError> {
         let nu = self.rows.nu();
         if y.len() != nu || y.iter().any(|v| !v.is_finite()) {
-            return Err(FilterError::Reference(format!(
-                "expected {nu} finite numbers, got {y:?}"
-            )));
+            return Err(FilterError::Reference {
+                expected: nu,
+                got: y.to_vec(),
+            });
         }
         // Checked here too, not only by the row source: with no barrier no row is asked for.
         check_vec("x", x, self.rows.nx())?;
         check_vec("u", u, nu)?;
         let (lower, upper) = (self.bounds.lower.len(), self.bounds.upper.len());
         if lower != nu || upper != nu {
-            return Err(FilterError::Bounds(format!(
-                "lower has {lower} and upper {upper} entries, expected {nu} (one per control)"
-            )));
+            return Err(FilterError::Bounds {
+                lower,
+                upper,
+                expected: nu,
+            });
         }
         self.g.clear();
         self.h.clear();

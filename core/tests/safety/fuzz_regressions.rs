@@ -86,7 +86,7 @@ fn filter_without_barriers_checks_u_and_the_bounds() {
     ));
     f.bounds.upper.pop();
     let err = f.filter(&x, &[0.0, 0.0], 0.0, &y).unwrap_err();
-    assert!(matches!(err, FilterError::Bounds(_)), "{err:?}");
+    assert!(matches!(err, FilterError::Bounds { .. }), "{err:?}");
     f.bounds = cs.bounds();
     f.filter(&x, &[0.0, 0.0], 0.0, &y).unwrap();
     assert_eq!(f.solution.status, QpStatus::Solved);
