@@ -122,32 +122,7 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     };
     let case = CaseStudy::default();
     case.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let state_path = args.out.join("checkpoint").join("state.json");
-    let resumed: Option<TrainState> = if args.resume {
-        let bytes = read(&state_path)
-            .with_context(|| "--resume needs a checkpoint in --out".to_string())?;
-        let s: TrainState = serde_json::from_slice(&bytes)
-            .with_context(|| format!("{}: not a training checkpoint", state_path.display()))?;
-        // What may change on resume: the number of epochs (to train on), the learning rate
-        // (a schedule by hand), the threads and the batch cap.
-        let mut want = s.args.clone();
-        want.epochs = args.epochs;
-        want.out = args.out.clone();
-        want.lr = args.lr;
-        want.threads = args.threads;
-        want.max_batches = args.max_batches;
-        if serde_json::to_value(&want)? != serde_json::to_value(args)? {
-            bail!(
-                "{}: the checkpoint was made with other arguments ({}); resume with the same ones",
-                state_path.display(),
-                serde_json::to_string(&s.args)?
-            );
-        }
-        Some(s)
-    } else {
-        check_output_dir(&args.out, args.force)?;
-        None
-    };
+    let resumed = resumed_state(args)?;
     let data = dataset::load(&args.data)?;
     check_dataset(&data, &args.data, &case, args)?;
     let manifest_sha = dataset::sha256_hex(&read(&args.data.join("manifest.json"))?);
@@ -256,94 +231,9 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         writeln!(out, "epoch 0: validation loss {v:.5}")?;
     }
     let lengths: Vec<usize> = train.iter().map(|e| e.steps()).collect();
-    let counters = trainer.model.barrier_counters();
     for epoch in state.epochs_done + 1..=args.epochs {
-        let start = Instant::now();
-        let mut rng = epoch_rng(args.seed, epoch);
-        let mut plan = epoch_plan(&lengths, args.seq, args.noise, &mut rng);
-        let mut batches: Vec<&[(usize, usize, f64)]> = plan.chunks(args.batch).collect();
-        if let Some(m) = args.max_batches {
-            batches.truncate(m);
-        }
-        let bar = ProgressBar::new(batches.len() as u64).with_style(
-            ProgressStyle::with_template(&format!(
-                "epoch {epoch}/{} [{{bar:30}}] {{pos}}/{{len}} batches {{elapsed}} (eta {{eta}}) {{msg}}",
-                args.epochs
-            ))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        counters.take();
-        let (mut sum, mut evals, mut gsum) = (0.0, 0usize, 0.0);
-        let n_batches = batches.len();
-        for (i, picks) in batches.into_iter().enumerate() {
-            let kept = || {
-                if state.epochs_done > 0 {
-                    format!(
-                        "the checkpoint of epoch {} and the best model (epoch {}) in {} are kept",
-                        state.epochs_done,
-                        state.best_epoch,
-                        args.out.display()
-                    )
-                } else {
-                    "no epoch had finished, nothing was written".to_string()
-                }
-            };
-            let report = match trainer.step(&train, picks, &mut rng) {
-                Ok(r) => r,
-                Err(e) => {
-                    bar.abandon();
-                    bail!(
-                        "training stopped at epoch {epoch}, batch {}: {e:#}; {}",
-                        i + 1,
-                        kept()
-                    );
-                }
-            };
-            let (l, g) = (report.loss, report.grad_norm);
-            if !report.updated {
-                bar.abandon();
-                bail!(
-                    "training stopped at epoch {epoch}, batch {}: non-finite {}; {}",
-                    i + 1,
-                    if l.is_finite() { "gradient" } else { "loss" },
-                    kept()
-                );
-            }
-            sum += l;
-            gsum += g;
-            evals += report.rhs_evals;
-            bar.inc(1);
-            bar.set_message(format!("loss {:.4}", sum / (i + 1) as f64));
-        }
-        bar.finish_and_clear();
-        plan.clear();
-        let (solved, active, relaxed) = counters.take();
-        let v = match trainer.loss(&val) {
-            Ok(v) if v.is_finite() => v,
-            Ok(_) => bail!(
-                "training stopped after epoch {epoch}: non-finite validation loss; the checkpoint of epoch {} is kept",
-                state.epochs_done
-            ),
-            Err(e) => bail!(
-                "training stopped after epoch {epoch}: validation failed: {e:#}; the checkpoint of epoch {} is kept",
-                state.epochs_done
-            ),
-        };
-        let record = EpochRecord {
-            epoch,
-            train_loss: sum / n_batches.max(1) as f64,
-            val_loss: v,
-            seconds: start.elapsed().as_secs_f64(),
-            batches: n_batches,
-            rhs_evals_per_batch: evals as f64 / n_batches.max(1) as f64,
-            qp_active_fraction: if solved > 0 {
-                active as f64 / solved as f64
-            } else {
-                0.0
-            },
-            qp_relaxed: relaxed,
-            grad_norm: gsum / n_batches.max(1) as f64,
-        };
+        let record = run_epoch(&mut trainer, &train, &val, &lengths, args, &state, epoch)?;
+        let v = record.val_loss;
         writeln!(
             out,
             "epoch {epoch}: train {:.5}, validation {:.5}, {:.1} s, {:.0} RHS/batch{}",
@@ -386,4 +276,134 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.out.display()
     )?;
     Ok(())
+}
+
+/// The checkpoint's state for `--resume` (checked to have been made with the same arguments, up
+/// to what may change on resume), or `None` for a fresh run (whose output folder is checked).
+fn resumed_state(args: &TrainArgs) -> anyhow::Result<Option<TrainState>> {
+    if !args.resume {
+        check_output_dir(&args.out, args.force)?;
+        return Ok(None);
+    }
+    let state_path = args.out.join("checkpoint").join("state.json");
+    let bytes =
+        read(&state_path).with_context(|| "--resume needs a checkpoint in --out".to_string())?;
+    let s: TrainState = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not a training checkpoint", state_path.display()))?;
+    // What may change on resume: the number of epochs (to train on), the learning rate (a
+    // schedule by hand), the threads and the batch cap.
+    let mut want = s.args.clone();
+    want.epochs = args.epochs;
+    want.out = args.out.clone();
+    want.lr = args.lr;
+    want.threads = args.threads;
+    want.max_batches = args.max_batches;
+    if serde_json::to_value(&want)? != serde_json::to_value(args)? {
+        bail!(
+            "{}: the checkpoint was made with other arguments ({}); resume with the same ones",
+            state_path.display(),
+            serde_json::to_string(&s.args)?
+        );
+    }
+    Ok(Some(s))
+}
+
+/// One epoch: the seeded plan's batches through `trainer.step`, then the validation loss. A
+/// failed or non-finite batch stops training with what was kept.
+fn run_epoch(
+    trainer: &mut Trainer,
+    train: &[&dataset::EpisodeData],
+    val: &[&dataset::EpisodeData],
+    lengths: &[usize],
+    args: &TrainArgs,
+    state: &TrainState,
+    epoch: usize,
+) -> anyhow::Result<EpochRecord> {
+    let counters = trainer.model.barrier_counters();
+    let start = Instant::now();
+    let mut rng = epoch_rng(args.seed, epoch);
+    let mut plan = epoch_plan(lengths, args.seq, args.noise, &mut rng);
+    let mut batches: Vec<&[(usize, usize, f64)]> = plan.chunks(args.batch).collect();
+    if let Some(m) = args.max_batches {
+        batches.truncate(m);
+    }
+    let bar = ProgressBar::new(batches.len() as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "epoch {epoch}/{} [{{bar:30}}] {{pos}}/{{len}} batches {{elapsed}} (eta {{eta}}) {{msg}}",
+            args.epochs
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    counters.take();
+    let (mut sum, mut evals, mut gsum) = (0.0, 0usize, 0.0);
+    let n_batches = batches.len();
+    for (i, picks) in batches.into_iter().enumerate() {
+        let kept = || {
+            if state.epochs_done > 0 {
+                format!(
+                    "the checkpoint of epoch {} and the best model (epoch {}) in {} are kept",
+                    state.epochs_done,
+                    state.best_epoch,
+                    args.out.display()
+                )
+            } else {
+                "no epoch had finished, nothing was written".to_string()
+            }
+        };
+        let report = match trainer.step(train, picks, &mut rng) {
+            Ok(r) => r,
+            Err(e) => {
+                bar.abandon();
+                bail!(
+                    "training stopped at epoch {epoch}, batch {}: {e:#}; {}",
+                    i + 1,
+                    kept()
+                );
+            }
+        };
+        let (l, g) = (report.loss, report.grad_norm);
+        if !report.updated {
+            bar.abandon();
+            bail!(
+                "training stopped at epoch {epoch}, batch {}: non-finite {}; {}",
+                i + 1,
+                if l.is_finite() { "gradient" } else { "loss" },
+                kept()
+            );
+        }
+        sum += l;
+        gsum += g;
+        evals += report.rhs_evals;
+        bar.inc(1);
+        bar.set_message(format!("loss {:.4}", sum / (i + 1) as f64));
+    }
+    bar.finish_and_clear();
+    plan.clear();
+    let (solved, active, relaxed) = counters.take();
+    let v = match trainer.loss(val) {
+        Ok(v) if v.is_finite() => v,
+        Ok(_) => bail!(
+            "training stopped after epoch {epoch}: non-finite validation loss; the checkpoint of epoch {} is kept",
+            state.epochs_done
+        ),
+        Err(e) => bail!(
+            "training stopped after epoch {epoch}: validation failed: {e:#}; the checkpoint of epoch {} is kept",
+            state.epochs_done
+        ),
+    };
+    Ok(EpochRecord {
+        epoch,
+        train_loss: sum / n_batches.max(1) as f64,
+        val_loss: v,
+        seconds: start.elapsed().as_secs_f64(),
+        batches: n_batches,
+        rhs_evals_per_batch: evals as f64 / n_batches.max(1) as f64,
+        qp_active_fraction: if solved > 0 {
+            active as f64 / solved as f64
+        } else {
+            0.0
+        },
+        qp_relaxed: relaxed,
+        grad_norm: gsum / n_batches.max(1) as f64,
+    })
 }
