@@ -12,7 +12,7 @@
 //! comparison with the tight solve, e.g. for a profiler).
 
 use dcbf_core::barrier::Barrier;
-use dcbf_core::closed_loop::{EpisodeGrid, Stepper};
+use dcbf_core::closed_loop::Stepper;
 use dcbf_core::config::CaseStudy;
 use dcbf_core::integrator::{Integrator, Method};
 use dcbf_core::nmpc::{Nmpc, NmpcConfig, NmpcQpSolver, NmpcStatus};
@@ -38,12 +38,7 @@ fn run(label: &str, config: NmpcConfig) -> Vec<Vec<Visited>> {
     let starts = StartSampler::default().sample_many(&cs, 7, 20);
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).expect("valid method");
     let bicycle = cs.bicycle();
-    let grid = EpisodeGrid {
-        t0: 0.0,
-        dt: cs.dt,
-        periods: cs.periods,
-        sample_dt: cs.sample_dt,
-    };
+    let grid = cs.grid();
     let mut times = Vec::new();
     let mut sqp = Vec::new();
     let mut qp = Vec::new();

@@ -1,6 +1,7 @@
 //! The case study's numbers (`docs/guarantee.md`, section 1), in one place.
 
 use crate::barrier::DiskBarrier;
+use crate::closed_loop::EpisodeGrid;
 use crate::filter::ControlBounds;
 use crate::hocbf::HocbfParams;
 use crate::obstacle::Obstacle;
@@ -179,6 +180,16 @@ impl CaseStudy {
     /// The chain's gains `(p1, p2, ϑp)`.
     pub fn params(&self) -> HocbfParams {
         HocbfParams::new(self.p.to_vec(), self.theta_p)
+    }
+
+    /// An episode's grid: from `t = 0`, `periods` periods of `dt`, audited every `sample_dt`.
+    pub fn grid(&self) -> EpisodeGrid {
+        EpisodeGrid {
+            t0: 0.0,
+            dt: self.dt,
+            periods: self.periods,
+            sample_dt: self.sample_dt,
+        }
     }
 
     /// The control bounds with their CBF gain.

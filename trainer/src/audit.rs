@@ -10,7 +10,7 @@ use anyhow::{bail, Context};
 use clap::builder::PossibleValuesParser;
 use clap::{Args, ValueEnum};
 use dcbf_core::barrier::{Barrier, DiskBarrier};
-use dcbf_core::closed_loop::{run_episode, EpisodeError, EpisodeGrid, EpisodeSummary};
+use dcbf_core::closed_loop::{run_episode, EpisodeError, EpisodeSummary};
 use dcbf_core::geometry::{rects_overlap, Rect};
 use dcbf_core::hocbf::{BarrierMode, ItemBarrier};
 use dcbf_core::integrator::{Dopri5Options, Method};
@@ -308,12 +308,7 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if scenarios.len() < args.count {
         bail!("the sampler found only {} safe starts", scenarios.len());
     }
-    let grid = EpisodeGrid {
-        t0: 0.0,
-        dt: cs.dt,
-        periods: cs.periods,
-        sample_dt: cs.sample_dt,
-    };
+    let grid = cs.grid();
     let bounds = cs.bounds();
     let mut totals = Totals::new();
     for (i, scenario) in scenarios.iter().enumerate() {

@@ -11,7 +11,7 @@
 //! request), `live` holds the changes an interactive caller makes between periods.
 
 use crate::barrier::{Barrier, DiskBarrier};
-use crate::closed_loop::{EpisodeError, EpisodeGrid, Stepper};
+use crate::closed_loop::{EpisodeError, Stepper};
 use crate::config::{CaseStudy, ConfigError};
 use crate::filter::{DcbfFilter, QpView};
 use crate::geometry::Rect;
@@ -187,19 +187,14 @@ impl Simulation {
             .chain(&scenario.start.u)
             .copied()
             .collect();
-        let grid = EpisodeGrid {
-            t0: 0.0,
-            dt: cfg.case.dt,
-            periods: cfg.case.periods,
-            sample_dt: cfg.case.sample_dt,
-        };
+        let stepper = Stepper::new(integrator, cfg.case.grid(), &z0);
         let mut sim = Self {
             scan: vec![0.0; cfg.lidar.rays],
             prefix: Vec::with_capacity(cfg.lidar.rays),
             cfg,
             obstacles,
             filter,
-            stepper: Stepper::new(integrator, grid, &z0),
+            stepper,
             lidar,
             reference,
             noise: SimRng::new(scenario.seed),

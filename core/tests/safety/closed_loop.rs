@@ -4,7 +4,7 @@
 //! Also: discretisation is part of the guarantee (one RK4 step per period is not enough).
 
 use crate::common::{random_params, random_point};
-use dcbf_core::closed_loop::{run_episode, EpisodeGrid, EpisodeSummary};
+use dcbf_core::closed_loop::{run_episode, EpisodeSummary};
 use dcbf_core::integrator::Dopri5Options;
 use dcbf_core::prelude::*;
 use dcbf_core::reference::AdversarialReference;
@@ -36,12 +36,7 @@ fn episode(
         .build(cs, &Scenario::new(start.clone(), seed))
         .unwrap();
     let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
-    let grid = EpisodeGrid {
-        t0: 0.0,
-        dt: cs.dt,
-        periods: cs.periods,
-        sample_dt: cs.sample_dt,
-    };
+    let grid = cs.grid();
     let mut integrator = Integrator::new(method).unwrap();
     run_episode(
         &cs.bicycle(),
@@ -214,12 +209,7 @@ fn min_distance_to_rectangle(cs: &CaseStudy, s: &Start) -> f64 {
     }
     let mut reference = AdversarialReference::new(s.obstacle, [cs.delta_max, cs.accel_max]);
     let z0: Vec<f64> = s.x.iter().chain(&s.u).copied().collect();
-    let grid = EpisodeGrid {
-        t0: 0.0,
-        dt: cs.dt,
-        periods: cs.periods,
-        sample_dt: cs.sample_dt,
-    };
+    let grid = cs.grid();
     let mut integrator = Integrator::new(Method::Dopri5(Dopri5Options::default())).unwrap();
     run_episode::<_, BicycleDisk, _, _>(
         &cs.bicycle(),

@@ -94,10 +94,8 @@ fn episode(nmpc: &mut Nmpc, start: &Start, periods: usize) -> Episode {
 /// The case study's grid for `periods` periods.
 fn grid(cs: &CaseStudy, periods: usize) -> EpisodeGrid {
     EpisodeGrid {
-        t0: 0.0,
-        dt: cs.dt,
         periods,
-        sample_dt: cs.sample_dt,
+        ..cs.grid()
     }
 }
 

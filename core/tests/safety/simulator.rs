@@ -186,7 +186,7 @@ fn inconsistent_set_ups_are_errors() {
 /// barrier modes, with and without the feasibility layer, an adaptive and a fixed-step method.
 #[wasm_bindgen_test(unsupported = test)]
 fn the_simulator_and_run_episode_step_the_same_loop() {
-    use dcbf_core::closed_loop::{run_episode, EpisodeGrid};
+    use dcbf_core::closed_loop::run_episode;
     use dcbf_core::hocbf::BarrierMode;
     use dcbf_core::safety::Safety;
     let cs = CaseStudy {
@@ -242,12 +242,7 @@ fn the_simulator_and_run_episode_step_the_same_loop() {
                 .chain(&scenario.start.u)
                 .copied()
                 .collect();
-            let grid = EpisodeGrid {
-                t0: 0.0,
-                dt: cs.dt,
-                periods: cs.periods,
-                sample_dt: cs.sample_dt,
-            };
+            let grid = cs.grid();
             let mut integrator = safety.integrator(*method).unwrap();
             let summary = run_episode(
                 &cs.bicycle(),
