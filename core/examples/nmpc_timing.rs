@@ -49,7 +49,7 @@ fn run(label: &str, config: NmpcConfig) -> Vec<Vec<Visited>> {
     for start in &starts {
         let disk = cs.disk(start.obstacle);
         let mut nmpc = Nmpc::new(config.clone(), cs.clone()).expect("valid config");
-        let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
+        let z0 = start.z();
         let mut plant = Stepper::new(&mut integ, grid, &z0);
         min_b = min_b.min(disk.b(&start.x, &0.0));
         let mut states = Vec::new();

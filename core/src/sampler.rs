@@ -17,6 +17,14 @@ pub struct Start {
     pub obstacle: Obstacle,
 }
 
+impl Start {
+    /// The synthesized model's state `z = (x, u)`.
+    pub fn z(&self) -> [f64; 6] {
+        let (x, u) = (self.x, self.u);
+        [x[0], x[1], x[2], x[3], u[0], u[1]]
+    }
+}
+
 /// The default sampler: "safe positions with random heading and speed around the preceding
 /// vehicle". Ranges are `[lo, hi)`.
 #[derive(Clone, Debug, PartialEq)]

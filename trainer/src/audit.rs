@@ -332,7 +332,7 @@ pub fn run(args: &AuditArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             min_disk: &min_disk,
             contact: &contact,
         };
-        let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
+        let z0 = start.z();
         let result = run_episode(
             &cs.bicycle(),
             (!args.no_filter).then_some(&mut filter),

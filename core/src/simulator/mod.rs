@@ -180,13 +180,7 @@ impl Simulation {
         } else {
             reference
         };
-        let z0: Vec<f64> = scenario
-            .start
-            .x
-            .iter()
-            .chain(&scenario.start.u)
-            .copied()
-            .collect();
+        let z0 = scenario.start.z();
         let stepper = Stepper::new(integrator, cfg.case.grid(), &z0);
         let mut sim = Self {
             scan: vec![0.0; cfg.lidar.rays],
@@ -208,7 +202,7 @@ impl Simulation {
             views_kept: 0,
         };
         sim.observe()?;
-        sim.raw.push((0.0, std::array::from_fn(|i| z0[i])));
+        sim.raw.push((0.0, z0));
         sim.record()?;
         Ok(sim)
     }

@@ -35,7 +35,7 @@ fn episode(
         .unwrap()
         .build(cs, &Scenario::new(start.clone(), seed))
         .unwrap();
-    let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
+    let z0 = start.z();
     let grid = cs.grid();
     let mut integrator = Integrator::new(method).unwrap();
     run_episode(
@@ -208,7 +208,7 @@ fn min_distance_to_rectangle(cs: &CaseStudy, s: &Start) -> f64 {
         }
     }
     let mut reference = AdversarialReference::new(s.obstacle, [cs.delta_max, cs.accel_max]);
-    let z0: Vec<f64> = s.x.iter().chain(&s.u).copied().collect();
+    let z0 = s.z();
     let grid = cs.grid();
     let mut integrator = Integrator::new(Method::Dopri5(Dopri5Options::default())).unwrap();
     run_episode::<_, BicycleDisk, _, _>(

@@ -41,7 +41,7 @@ fn episode(nmpc: &mut Nmpc, start: &Start, periods: usize) -> Episode {
     let cs = CaseStudy::default();
     let disk = cs.disk(start.obstacle);
     let mut integ = Integrator::new(Method::Rk4 { substeps: 10 }).unwrap();
-    let z0: Vec<f64> = start.x.iter().chain(&start.u).copied().collect();
+    let z0 = start.z();
     let mut plant = Stepper::new(&mut integ, grid(&cs, periods), &z0);
     let mut ep = Episode {
         min_b: f64::INFINITY,

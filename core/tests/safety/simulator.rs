@@ -235,13 +235,7 @@ fn the_simulator_and_run_episode_step_the_same_loop() {
                 .build(&cs, scenario)
                 .unwrap();
             let disks: Vec<_> = obstacles.iter().map(|&o| cs.disk(o)).collect();
-            let z0: Vec<f64> = scenario
-                .start
-                .x
-                .iter()
-                .chain(&scenario.start.u)
-                .copied()
-                .collect();
+            let z0 = scenario.start.z();
             let grid = cs.grid();
             let mut integrator = safety.integrator(*method).unwrap();
             let summary = run_episode(
