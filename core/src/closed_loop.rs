@@ -228,11 +228,6 @@ impl<I: BorrowMut<Integrator>> Stepper<I> {
         &self.z
     }
 
-    /// `z = (x, u)`, for a controller that sets `u` at a period's start.
-    pub fn state_mut(&mut self) -> &mut [f64] {
-        &mut self.z
-    }
-
     /// Integrator statistics summed over the periods run.
     pub fn stats(&self) -> Stats {
         self.stats
@@ -262,7 +257,16 @@ impl<I: BorrowMut<Integrator>> Stepper<I> {
         u: &[f64],
         on_sample: &mut dyn FnMut(f64, &[f64]),
     ) -> Result<(), EpisodeError> {
-        self.z[system.nx()..].copy_from_slice(u);
+        let nx = system.nx();
+        if u.len() != self.z.len() - nx {
+            return Err(IntegrateError::invalid(format!(
+                "hold: {} controls for a system with {}",
+                u.len(),
+                self.z.len() - nx
+            ))
+            .into());
+        }
+        self.z[nx..].copy_from_slice(u);
         self.step(
             system,
             None::<&mut DcbfFilter<BicycleDisk>>,

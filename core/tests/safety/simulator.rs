@@ -263,3 +263,25 @@ fn the_simulator_and_run_episode_step_the_same_loop() {
     }
     assert_eq!(compared, safeties.len() * methods.len() * names.len());
 }
+
+/// `Stepper::hold` with the wrong number of controls is an error that changes nothing.
+#[wasm_bindgen_test(unsupported = test)]
+fn holding_the_wrong_number_of_controls_is_an_error() {
+    use dcbf_core::closed_loop::Stepper;
+    let cs = CaseStudy::default();
+    let z0 = scenario(3).start.z();
+    let integrator = Integrator::new(Method::Rk4 { substeps: 10 }).unwrap();
+    let mut plant = Stepper::new(integrator, cs.grid(), &z0);
+    let e = plant
+        .hold(&cs.bicycle(), &[0.1], &mut |_, _| {})
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("1 controls for a system with 2"),
+        "{e}"
+    );
+    assert_eq!((plant.state(), plant.period()), (&z0[..], 0));
+    plant
+        .hold(&cs.bicycle(), &[0.1, 0.5], &mut |_, _| {})
+        .unwrap();
+    assert_eq!((plant.period(), &plant.state()[4..]), (1, &[0.1, 0.5][..]));
+}
