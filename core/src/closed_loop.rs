@@ -48,7 +48,7 @@ pub struct Synthesized<'a, Sys, R, Ref> {
     pub relaxed_evals: usize,
     /// Largest slack of those relaxations.
     pub max_slack: f64,
-    /// The first filter error, if any (the state derivative is then NaN and the integrator stops).
+    /// The first filter error, if any (the evaluation then fails and the integrator stops there).
     pub error: Option<(f64, FilterError)>,
     relaxed_since: bool,
 }
@@ -379,7 +379,7 @@ impl<I: BorrowMut<Integrator>> Stepper<I> {
 /// ```
 pub fn run_episode<Sys, R, Ref, B>(
     system: &Sys,
-    filter: Option<&mut DcbfFilter<R>>,
+    mut filter: Option<&mut DcbfFilter<R>>,
     reference: &mut Ref,
     barriers: &[B],
     bounds: &ControlBounds,
@@ -419,7 +419,6 @@ where
     };
     audit(grid.t0, z0);
     let mut stepper = Stepper::new(integrator, grid, z0);
-    let mut filter = filter;
     while !stepper.done() {
         stepper.step(system, filter.as_deref_mut(), reference, &mut audit)?;
     }

@@ -125,16 +125,17 @@ fn filtered_rate_satisfies_every_row_where_feasible() {
     assert!(feasible > 3000);
 }
 
-#[wasm_bindgen_test(unsupported = test)]
-fn dcbf_keeps_1000_adversarial_episodes_safe_with_dopri5() {
+/// 1,000 seeded starts under `reference` with dopri5's defaults: every sample at or above the
+/// tolerance and every control inside its bounds.
+fn assert_1000_dopri5_episodes_safe(reference: &str, seed: u64) {
     let a = audit(
-        "adversarial",
+        reference,
         Method::Dopri5(Dopri5Options::default()),
         1000,
-        100,
+        seed,
     );
     eprintln!(
-        "adversarial, dopri5: min b = {:.3e}, relaxed evaluations = {}",
+        "{reference}, dopri5: min b = {:.3e}, relaxed evaluations = {}",
         a.min_b, a.relaxed
     );
     assert!(a.min_b >= TOLERANCE, "min b = {}", a.min_b);
@@ -146,23 +147,13 @@ fn dcbf_keeps_1000_adversarial_episodes_safe_with_dopri5() {
 }
 
 #[wasm_bindgen_test(unsupported = test)]
+fn dcbf_keeps_1000_adversarial_episodes_safe_with_dopri5() {
+    assert_1000_dopri5_episodes_safe("adversarial", 100);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
 fn dcbf_keeps_1000_random_episodes_safe_with_dopri5() {
-    let a = audit(
-        "random",
-        Method::Dopri5(Dopri5Options::default()),
-        1000,
-        200,
-    );
-    eprintln!(
-        "random, dopri5: min b = {:.3e}, relaxed evaluations = {}",
-        a.min_b, a.relaxed
-    );
-    assert!(a.min_b >= TOLERANCE, "min b = {}", a.min_b);
-    assert!(
-        a.max_violation <= 1e-9,
-        "bound violated by {}",
-        a.max_violation
-    );
+    assert_1000_dopri5_episodes_safe("random", 200);
 }
 
 #[wasm_bindgen_test(unsupported = test)]
