@@ -215,6 +215,39 @@ fn bench_config(
     }
 }
 
+/// One evaluation of the shipped dCBF network `(104, 128, 256, 64, 16, 2)` as a period's
+/// right-hand side pays it: the LiDAR block cached by `set_prefix`, then `forward_with_prefix`
+/// on the four state inputs, per kernel (bit-identical outputs; the speed is what differs).
+fn policy_forward(c: &mut Criterion) {
+    use dcbf_core::policy::{Kernel, Policy};
+    let mut policy = Policy::from_bytes(
+        include_bytes!("../../www/models/dcbf/model.json"),
+        include_bytes!("../../www/models/dcbf/model.safetensors"),
+    )
+    .unwrap();
+    let lidar: Vec<f32> = (0..100)
+        .map(|i| 10.0 + 20.0 * ((i as f32) * 0.37).sin().abs())
+        .collect();
+    let mut group = c.benchmark_group("policy_forward");
+    for kernel in [Kernel::Portable, Kernel::Avx2] {
+        if policy.set_kernel(kernel).is_err() {
+            continue;
+        }
+        policy.set_prefix(&lidar).unwrap();
+        let mut rest = [0.01f32, -0.2, 0.02, 18.0];
+        group.bench_function(format!("with_prefix_{}", kernel.name()), |b| {
+            b.iter(|| {
+                rest[3] += 1e-6;
+                policy.forward_with_prefix(&rest).unwrap().y[0]
+            })
+        });
+        group.bench_function(format!("set_prefix_{}", kernel.name()), |b| {
+            b.iter(|| policy.set_prefix(&lidar).unwrap())
+        });
+    }
+    group.finish();
+}
+
 fn model_period(c: &mut Criterion) {
     use criterion::BatchSize;
     use dcbf_core::policy::{Kind, ModelConfig, Policy};
@@ -265,7 +298,7 @@ fn model_period(c: &mut Criterion) {
 /// figure is per period.
 fn model_episode(c: &mut Criterion) {
     use dcbf_core::hocbf::BarrierMode;
-    use dcbf_core::policy::Policy;
+    use dcbf_core::policy::{Kernel, Policy};
     use dcbf_core::safety::Safety;
     use dcbf_core::sampler::StartSampler;
     use dcbf_core::scenario::Scenario;
@@ -293,8 +326,23 @@ fn model_episode(c: &mut Criterion) {
     .collect();
     let mut group = c.benchmark_group("model_episode_mean_period");
     group.sample_size(20);
-    for (name, method, safety) in dcbf_cases() {
+    // Every case with the fastest kernel; the paper's QP also with the portable one, to compare
+    // the kernels in one run (the episodes are bit-identical).
+    let mut cases: Vec<_> = dcbf_cases()
+        .into_iter()
+        .map(|(name, method, safety)| (name, method, safety, Kernel::best()))
+        .collect();
+    if Kernel::best() != Kernel::Portable {
+        for (name, method, safety) in dcbf_cases() {
+            if name.ends_with("_paper") && !name.contains("dopri5") {
+                cases.push((format!("{name}_portable"), method, safety, Kernel::Portable));
+            }
+        }
+    }
+    for (name, method, safety, kernel) in cases {
         let cfg = bench_config(&cs, Controller::Dcbf, method, safety);
+        let mut policy = policy.clone();
+        policy.set_kernel(kernel).unwrap();
         group.bench_function(name, |b| {
             b.iter_custom(|iters| {
                 let (mut spent, mut periods) = (Duration::ZERO, 0u32);
@@ -371,6 +419,7 @@ criterion_group!(
     qp,
     dcbf_row,
     period,
+    policy_forward,
     model_period,
     model_episode,
     nmpc_step

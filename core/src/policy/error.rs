@@ -111,4 +111,11 @@ pub enum PolicyError {
     /// valid prefix (never set, or the last `set_prefix` failed).
     #[error("forward_with_prefix called before a successful set_prefix")]
     PrefixNotSet,
+    /// [`Policy::set_kernel`](super::Policy::set_kernel) named a kernel this CPU or build target
+    /// does not run.
+    #[error("the {kernel} kernel is not available on this CPU")]
+    KernelUnavailable {
+        /// The kernel's name.
+        kernel: &'static str,
+    },
 }

@@ -74,6 +74,8 @@ pub struct Policy {
     prefix_len: Option<usize>,
     /// Layer 0's partial pre-activation (without bias) over the prefix inputs.
     prefix_acc: Vec<f32>,
+    /// The kernel of the matrix–vector products, resolved against the CPU.
+    dispatch: Dispatch,
 }
 
 impl fmt::Debug for Policy {
@@ -84,7 +86,99 @@ impl fmt::Debug for Policy {
             .field("activation", &self.config.activation)
             .field("theta_p", &self.config.theta_p)
             .field("prefix_len", &self.prefix_len)
+            .field("kernel", &self.dispatch.kernel())
             .finish_non_exhaustive()
+    }
+}
+
+/// How the network's matrix–vector products are computed.
+///
+/// Every kernel adds each output's terms one by one in increasing input order, with a rounding
+/// after each product and each sum (no fused multiply–add), so all kernels give bit-identical
+/// outputs — natively and in wasm, on every CPU. They differ in speed only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// Plain loops that the compiler vectorises for the build's baseline (SSE2 on x86-64,
+    /// simd128 in wasm32), four inputs per pass over the outputs.
+    Portable,
+    /// Explicit 256-bit lanes, eight inputs per pass (x86-64-v3 CPUs — AVX2 and FMA — detected
+    /// at run time).
+    Avx2,
+}
+
+impl Kernel {
+    /// The fastest kernel this CPU runs: [`Kernel::Avx2`] where available, else
+    /// [`Kernel::Portable`].
+    pub fn best() -> Self {
+        if Self::Avx2.available() {
+            Self::Avx2
+        } else {
+            Self::Portable
+        }
+    }
+
+    /// Whether this CPU (and build target) runs the kernel.
+    pub fn available(self) -> bool {
+        match self {
+            Self::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => pulp::x86::V3::try_new().is_some(),
+            #[cfg(not(target_arch = "x86_64"))]
+            Self::Avx2 => false,
+        }
+    }
+
+    /// Its name, as [`Kernel::parse`] reads it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Portable => "portable",
+            Self::Avx2 => "avx2",
+        }
+    }
+
+    /// The kernel named `name` (`portable` or `avx2`).
+    pub fn parse(name: &str) -> Option<Self> {
+        [Self::Portable, Self::Avx2]
+            .into_iter()
+            .find(|k| k.name() == name)
+    }
+}
+
+/// A kernel resolved against the CPU once, so that evaluation does not detect features again.
+#[derive(Clone, Copy, Debug)]
+enum Dispatch {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2(pulp::x86::V3),
+}
+
+impl Dispatch {
+    /// `None` when the CPU lacks the kernel's instructions.
+    fn new(kernel: Kernel) -> Option<Self> {
+        match kernel {
+            Kernel::Portable => Some(Self::Portable),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => pulp::x86::V3::try_new().map(Self::Avx2),
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx2 => None,
+        }
+    }
+
+    fn kernel(self) -> Kernel {
+        match self {
+            Self::Portable => Kernel::Portable,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(_) => Kernel::Avx2,
+        }
+    }
+
+    /// `acc[o] += Σ_i x[i] · w_t[i·n_out + o]` (see [`accumulate_columns`] for the order).
+    fn accumulate(self, acc: &mut [f32], w_t: &[f32], x: &[f32]) {
+        match self {
+            Self::Portable => accumulate_columns(acc, w_t, x),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(simd) => pulp::Simd::vectorize(simd, Columns8 { acc, w_t, x }),
+        }
     }
 }
 
@@ -115,6 +209,55 @@ fn accumulate_columns(acc: &mut [f32], w_t: &[f32], x: &[f32]) {
         for (a, &c) in acc.iter_mut().zip(column) {
             *a += xi * c;
         }
+    }
+}
+
+/// [`accumulate_columns`] in explicit SIMD lanes, eight columns per pass: each lane of `acc` is
+/// loaded once, gets its eight terms in increasing `i`, and is stored once. Outputs past the
+/// last full lane and inputs past the last full block of eight take the same terms in the same
+/// order, so the sums are those of [`accumulate_columns`] bit for bit.
+#[cfg(target_arch = "x86_64")]
+struct Columns8<'a> {
+    acc: &'a mut [f32],
+    w_t: &'a [f32],
+    x: &'a [f32],
+}
+
+#[cfg(target_arch = "x86_64")]
+impl pulp::WithSimd for Columns8<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        const K: usize = 8;
+        let Columns8 { acc, w_t, x } = self;
+        let n_out = acc.len();
+        debug_assert_eq!(w_t.len(), x.len() * n_out);
+        let lanes = core::mem::size_of::<S::f32s>() / core::mem::size_of::<f32>();
+        let mut blocks = w_t.chunks_exact(K * n_out);
+        let mut xs = x.chunks_exact(K);
+        for (block, xb) in (&mut blocks).zip(&mut xs) {
+            let columns: [&[f32]; K] = core::array::from_fn(|k| &block[k * n_out..][..n_out]);
+            let splat: [S::f32s; K] = core::array::from_fn(|k| simd.splat_f32s(xb[k]));
+            let vectors: [&[S::f32s]; K] = core::array::from_fn(|k| S::as_simd_f32s(columns[k]).0);
+            let (head, tail) = S::as_mut_simd_f32s(acc);
+            for (j, a) in head.iter_mut().enumerate() {
+                let mut s = *a;
+                for k in 0..K {
+                    s = simd.add_f32s(s, simd.mul_f32s(splat[k], vectors[k][j]));
+                }
+                *a = s;
+            }
+            let done = head.len() * lanes;
+            for (j, a) in tail.iter_mut().enumerate() {
+                let mut s = *a;
+                for k in 0..K {
+                    s += xb[k] * columns[k][done + j];
+                }
+                *a = s;
+            }
+        }
+        accumulate_columns(acc, blocks.remainder(), xs.remainder());
     }
 }
 
@@ -297,7 +440,23 @@ impl Policy {
             acts,
             prefix_len: None,
             prefix_acc,
+            dispatch: Dispatch::new(Kernel::best()).unwrap_or(Dispatch::Portable),
         }
+    }
+
+    /// The kernel evaluation uses: [`Kernel::best`] unless [`Policy::set_kernel`] chose another.
+    pub fn kernel(&self) -> Kernel {
+        self.dispatch.kernel()
+    }
+
+    /// Evaluates with `kernel` from now on. Every kernel gives bit-identical outputs (see
+    /// [`Kernel`]), so this changes speed only; a kernel this CPU lacks is an error and
+    /// changes nothing.
+    pub fn set_kernel(&mut self, kernel: Kernel) -> Result<(), PolicyError> {
+        self.dispatch = Dispatch::new(kernel).ok_or(PolicyError::KernelUnavailable {
+            kernel: kernel.name(),
+        })?;
+        Ok(())
     }
 
     /// The model's configuration (the parsed `model.json`).
@@ -334,7 +493,8 @@ impl Policy {
         );
         let acc = &mut self.acts[0];
         acc.fill(0.0);
-        accumulate_columns(acc, &self.dense[0].weight_t, &self.norm);
+        self.dispatch
+            .accumulate(acc, &self.dense[0].weight_t, &self.norm);
         self.finish()
     }
 
@@ -360,7 +520,7 @@ impl Policy {
         );
         let first = &self.dense[0];
         self.prefix_acc.fill(0.0);
-        accumulate_columns(
+        self.dispatch.accumulate(
             &mut self.prefix_acc,
             &first.weight_t[..k * first.n_out()],
             &self.norm[..k],
@@ -394,7 +554,8 @@ impl Policy {
         let first = &self.dense[0];
         let acc = &mut self.acts[0];
         acc.copy_from_slice(&self.prefix_acc);
-        accumulate_columns(acc, &first.weight_t[k * first.n_out()..], &self.norm[k..]);
+        self.dispatch
+            .accumulate(acc, &first.weight_t[k * first.n_out()..], &self.norm[k..]);
         self.finish()
     }
 
@@ -409,7 +570,7 @@ impl Policy {
             let layer = &self.dense[l];
             if l > 0 {
                 out.fill(0.0);
-                accumulate_columns(out, &layer.weight_t, &done[l - 1]);
+                self.dispatch.accumulate(out, &layer.weight_t, &done[l - 1]);
             }
             for (a, &b) in out.iter_mut().zip(&layer.bias) {
                 *a += b;

@@ -12,4 +12,4 @@ mod mlp;
 
 pub use config::{Activation, Gains, Kind, ModelConfig, ThetaP, FORMAT, VERSION};
 pub use error::PolicyError;
-pub use mlp::{Policy, PolicyOutput, OUTPUT_DIM};
+pub use mlp::{Kernel, Policy, PolicyOutput, OUTPUT_DIM};

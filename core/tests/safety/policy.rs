@@ -183,6 +183,44 @@ impl RefNet {
     }
 }
 
+impl RefNet {
+    /// Naive f32 forward pass in the order the policy documents: each pre-activation
+    /// `(Σ_i W[o][i]·x_norm[i]) + b[o]`, the sum from 0 taken one term at a time in increasing
+    /// `i`. Returns `y` (scaled) only: the bit pattern any kernel must reproduce.
+    fn forward32(&self, x: &[f32]) -> [f32; 2] {
+        let c = &self.config;
+        let mut h: Vec<f32> = x
+            .iter()
+            .zip(&c.input_mean)
+            .zip(&c.input_std)
+            .map(|((&x, &m), &s)| (x - m) / s)
+            .collect();
+        let n = c.layers.len() - 1;
+        for l in 0..n {
+            let (n_in, n_out) = (c.layers[l], c.layers[l + 1]);
+            let mut next = vec![0.0f32; n_out];
+            for o in 0..n_out {
+                let mut s = 0.0f32;
+                for i in 0..n_in {
+                    s += self.weights[l][o * n_in + i] * h[i];
+                }
+                s += self.biases[l][o];
+                next[o] = if l + 1 < n {
+                    match c.activation {
+                        Activation::Relu => s.max(0.0),
+                        Activation::Tanh => libm::tanhf(s),
+                    }
+                } else {
+                    s
+                };
+            }
+            h = next;
+        }
+        let scale = c.output_scale.clone().unwrap_or(vec![1.0; 2]);
+        [h[0] * scale[0], h[1] * scale[1]]
+    }
+}
+
 fn softplus64(z: f64) -> f64 {
     z.max(0.0) + (-z.abs()).exp().ln_1p()
 }
@@ -469,6 +507,60 @@ fn forward_with_prefix_equals_forward() {
     );
     policy.set_prefix(&x[..100]).unwrap();
     assert_eq!(policy.forward_with_prefix(&x[100..]).unwrap(), a);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn every_kernel_sums_in_the_documented_order_to_the_last_bit() {
+    assert!(Kernel::best().available());
+    for k in [Kernel::Portable, Kernel::Avx2] {
+        assert_eq!(Kernel::parse(k.name()), Some(k));
+    }
+    assert_eq!(Kernel::parse("sse"), None);
+    // Widths on and off the kernels' blocks (4 and 8 inputs per pass, 4 and 8 lanes).
+    let shapes: [&[usize]; 5] = [
+        &[104, 128, 256, 64, 16, 2],
+        &[13, 9, 17, 2],
+        &[5, 3, 2],
+        &[37, 8, 24, 2],
+        &[8, 31, 7, 2],
+    ];
+    for (s, layers) in shapes.into_iter().enumerate() {
+        for activation in [Activation::Relu, Activation::Tanh] {
+            let net = RefNet::new(layers, activation, ThetaP::Head { min: 0.1 }, 40 + s as u64);
+            let mut portable = net.policy();
+            portable.set_kernel(Kernel::Portable).unwrap();
+            assert_eq!(portable.kernel(), Kernel::Portable);
+            let mut best = net.policy();
+            assert_eq!(best.kernel(), Kernel::best());
+            let mut rng = Rng(9 + s as u64);
+            for _ in 0..20 {
+                let x = raw_input(&mut rng, &net.config);
+                let want = net.forward32(&x);
+                let a = portable.forward(&x).unwrap();
+                let b = best.forward(&x).unwrap();
+                for j in 0..2 {
+                    assert_eq!(a.y[j].to_bits(), want[j].to_bits(), "{layers:?} y[{j}]");
+                }
+                assert_eq!(a, b, "{layers:?}: {:?} against portable", best.kernel());
+                // A prefix cached by one kernel and finished by the other.
+                let k = layers[0] / 2;
+                portable.set_prefix(&x[..k]).unwrap();
+                portable.set_kernel(best.kernel()).unwrap();
+                assert_eq!(portable.forward_with_prefix(&x[k..]).unwrap(), a);
+                portable.set_kernel(Kernel::Portable).unwrap();
+            }
+        }
+    }
+    // A kernel the CPU lacks is refused and the policy keeps its own.
+    let mut policy = small_net().policy();
+    let before = policy.kernel();
+    if !Kernel::Avx2.available() {
+        assert_eq!(
+            policy.set_kernel(Kernel::Avx2),
+            Err(PolicyError::KernelUnavailable { kernel: "avx2" })
+        );
+        assert_eq!(policy.kernel(), before);
+    }
 }
 
 // ---------------------------------------------------------------- 4. bad files
