@@ -61,10 +61,19 @@ fn bench(c: &mut Criterion) {
             Solver::Dopri5(Dopri5Options::default()),
             false,
         ),
-        ("dcbf_dopri5_tol1e-3", Kind::Dcbf, Solver::Dopri5(peer_tol), true),
+        (
+            "dcbf_dopri5_tol1e-3",
+            Kind::Dcbf,
+            Solver::Dopri5(peer_tol),
+            true,
+        ),
     ];
     for (batch, seconds) in [(20, 8), (200, 20)] {
-        assert!(plan.len() >= batch, "{} windows for a batch of {batch}", plan.len());
+        assert!(
+            plan.len() >= batch,
+            "{} windows for a batch of {batch}",
+            plan.len()
+        );
         let picks = &plan[..batch];
         let mut group = c.benchmark_group(format!("train_step_batch{batch}x10"));
         group
