@@ -858,10 +858,12 @@ test('in-browser time per control step (reported next to native)', async () => {
   results.native = native;
   const rows = Object.entries(bench).map(([k, b]) => {
     const n = native?.[k];
+    const p = native?.[`${k}_portable`];
     const us = (ms) => `${(ms * 1000).toFixed(1)} µs`;
     return `${k.padEnd(22)} browser mean ${us(b.meanMs)}, median ${us(b.medianMs)}` +
       (n ? `; native mean ${us(n.meanMs)}, median ${us(n.medianMs)}; ` +
-        `browser/native ${(b.meanMs / n.meanMs).toFixed(2)}× (means), ${(b.medianMs / n.medianMs).toFixed(2)}× (medians)` : '');
+        `browser/native ${(b.meanMs / n.meanMs).toFixed(2)}× (means), ${(b.medianMs / n.medianMs).toFixed(2)}× (medians)` : '') +
+      (p ? `; against native on the portable kernel (wasm's lane width) ${(b.medianMs / p.medianMs).toFixed(2)}× (medians)` : '');
   });
   console.log(`time per 0.1 s control step (cross-origin isolated: ${bench.dcbf_footprint_dopri5.crossOriginIsolated}):\n  ${rows.join('\n  ')}`);
   for (const b of Object.values(bench)) {

@@ -1,7 +1,7 @@
 //! `Models`: the two trained policies of the demo, read once from their files' bytes.
 
 use crate::args::js;
-use dcbf_core::policy::{Kind, Policy};
+use dcbf_core::policy::{Kernel, Kind, Policy, PolicyError};
 use wasm_bindgen::prelude::*;
 
 /// The neural ODE and the dCBF policy, each from its `model.json` and `model.safetensors`
@@ -39,5 +39,18 @@ impl Models {
             node: load("neural ODE", node_json, node_safetensors, Kind::Node)?,
             dcbf: load("dCBF", dcbf_json, dcbf_safetensors, Kind::Dcbf)?,
         })
+    }
+}
+
+impl Models {
+    /// Both policies evaluate with `kernel` from now on (outputs bit-identical, speed only;
+    /// natively, to time the page's work on the lanes wasm has). A kernel this CPU lacks is an
+    /// error and changes nothing.
+    pub fn set_kernel(&mut self, kernel: Kernel) -> Result<(), PolicyError> {
+        let (mut node, mut dcbf) = (self.node.clone(), self.dcbf.clone());
+        node.set_kernel(kernel)?;
+        dcbf.set_kernel(kernel)?;
+        (self.node, self.dcbf) = (node, dcbf);
+        Ok(())
     }
 }
