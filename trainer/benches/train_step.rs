@@ -10,7 +10,7 @@ use candle_core::DType;
 use criterion::{criterion_group, criterion_main, Criterion};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::integrator::Dopri5Options;
-use dcbf_core::policy::Kind;
+use dcbf_core::policy::{Kind, Observation};
 use dcbf_trainer::dataset::EpisodeData;
 use dcbf_trainer::model::ode::Solver;
 use dcbf_trainer::model::synthesized::{ThetaMode, TrainModel};
@@ -19,7 +19,7 @@ use std::time::Duration;
 
 fn trainer(episodes: &[&EpisodeData], kind: Kind, solver: Solver, threads: usize) -> Trainer {
     let case = CaseStudy::default();
-    let config = fit_config(kind, episodes, 100, case.dt);
+    let config = fit_config(kind, Observation::Paper, episodes, 100, case.dt);
     let model = TrainModel::new(
         &case,
         config,

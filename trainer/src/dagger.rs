@@ -464,6 +464,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         let train = TrainArgs {
             batch: args.batch,
             seq: args.seq,
+            observation: crate::ObservationArg::of(init.config().observation),
             init: Some(prev_model.clone()),
             ..base_args
         };

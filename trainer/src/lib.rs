@@ -23,7 +23,7 @@ pub use reproduce::ReproduceArgs;
 pub use scenarios::ScenariosArgs;
 pub use simulate::{episode_path, ControllerKind, ReferenceArg, SimulateArgs};
 pub use soak::SoakArgs;
-pub use train::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
+pub use train::{ModelArg, ObservationArg, ThetaArg, TrainArgs, TrainSolver};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use dcbf_core::feasibility::FeasibilityConfig;

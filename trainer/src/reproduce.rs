@@ -90,6 +90,7 @@ pub(crate) fn train_args(
         lr: 1e-3,
         noise: 0.6,
         theta_p: ThetaArg::Head,
+        observation: crate::ObservationArg::Paper,
         // The paper's disk (Table I stays the paper's).
         barrier: crate::BarrierArg::Disk,
         feasibility,

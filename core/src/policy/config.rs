@@ -54,6 +54,59 @@ impl Default for ThetaP {
     }
 }
 
+/// The state inputs that follow the LiDAR block, from the ego state `x = (px, py, θ, v)` and
+/// its controls `u = (δ, a)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Observation {
+    /// The paper's `(δ, a, θ, v)` (`"paper"`, the default when the field is omitted).
+    #[default]
+    Paper,
+    /// `(δ, a, py, θ, v)` (`"lane"`): the paper's and the lateral offset from the lane's
+    /// centre, as a lane-keeping camera measures it. Without it the network cannot see where
+    /// the lane is once the LiDAR shows nothing but the vehicle.
+    Lane,
+}
+
+impl Observation {
+    /// Number of state inputs.
+    pub fn state_dim(self) -> usize {
+        self.state_columns().len() + 2
+    }
+
+    /// The components of `x` among the inputs, after `δ, a`: `θ, v` or `py, θ, v`.
+    pub fn state_columns(self) -> &'static [usize] {
+        match self {
+            Self::Paper => &[2, 3],
+            Self::Lane => &[1, 2, 3],
+        }
+    }
+
+    /// The state inputs of `(x, u)` in the network's order, in the first
+    /// [`Observation::state_dim`] entries of the array.
+    pub fn inputs(self, x: &[f64], u: &[f64]) -> [f32; 5] {
+        let mut out = [0.0; 5];
+        out[0] = u[0] as f32;
+        out[1] = u[1] as f32;
+        for (o, &c) in out[2..].iter_mut().zip(self.state_columns()) {
+            *o = x[c] as f32;
+        }
+        out
+    }
+
+    /// Its name in `model.json` and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Lane => "lane",
+        }
+    }
+
+    fn is_paper(&self) -> bool {
+        *self == Self::Paper
+    }
+}
+
 /// Class-K gains of the HOCBF chain, `{"p": [p1, p2]}`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -99,6 +152,9 @@ pub struct ModelConfig {
     /// HOCBF class-K gains; omitted means `[2, 2]`.
     #[serde(default)]
     pub gains: Gains,
+    /// The state inputs after the LiDAR block; omitted means the paper's `(δ, a, θ, v)`.
+    #[serde(default, skip_serializing_if = "Observation::is_paper")]
+    pub observation: Observation,
     /// The barrier mode the model was trained with: `"disk"` (omitted: the paper's) or
     /// `"footprint"`. A model may be run in the other mode (its rows are the runner's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -227,6 +283,16 @@ impl ModelConfig {
             ));
         }
         let input_dim = self.layers[0];
+        if input_dim <= self.observation.state_dim() {
+            return Err(config_err(
+                "layers[0]",
+                format!(
+                    "{input_dim} inputs leave no LiDAR block before the {} state inputs of observation {}",
+                    self.observation.state_dim(),
+                    self.observation.name()
+                ),
+            ));
+        }
         check_len("input_mean", self.input_mean.len(), input_dim, "layers[0]")?;
         check_len("input_std", self.input_std.len(), input_dim, "layers[0]")?;
         check_values("input_mean", &self.input_mean, false)?;
@@ -298,6 +364,7 @@ impl ModelConfig {
                 Kind::Node => ThetaP::default(),
             },
             gains: Gains::default(),
+            observation: Observation::Paper,
             barrier: None,
             training: None,
         }

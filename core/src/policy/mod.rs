@@ -10,6 +10,6 @@ mod config;
 mod error;
 mod mlp;
 
-pub use config::{Activation, Gains, Kind, ModelConfig, ThetaP, FORMAT, VERSION};
+pub use config::{Activation, Gains, Kind, ModelConfig, Observation, ThetaP, FORMAT, VERSION};
 pub use error::PolicyError;
 pub use mlp::{Kernel, Policy, PolicyOutput, OUTPUT_DIM};

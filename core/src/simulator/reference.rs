@@ -37,8 +37,12 @@ impl Reference for SimReference {
     fn y(&mut self, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
         match self {
             Self::Policy(p) => {
-                let rest = [u[0] as f32, u[1] as f32, x[2] as f32, x[3] as f32];
-                match p.policy.forward_with_prefix(&rest) {
+                let observation = p.policy.config().observation;
+                let rest = observation.inputs(x, u);
+                match p
+                    .policy
+                    .forward_with_prefix(&rest[..observation.state_dim()])
+                {
                     Ok(o) => {
                         out[0] = f64::from(o.y[0]);
                         out[1] = f64::from(o.y[1]);
@@ -81,13 +85,17 @@ impl SimReference {
         let cs = &cfg.case;
         Ok(match spec {
             ReferenceSpec::Policy(policy) => {
-                let want = cfg.lidar.rays + 4;
+                let observation = policy.config().observation;
+                let want = cfg.lidar.rays + observation.state_dim();
                 if policy.input_dim() != want {
                     return Err(SimError::Config(format!(
-                            "the policy takes {} inputs but the LiDAR gives {} rays + 4 state inputs = {want}",
-                            policy.input_dim(),
-                            cfg.lidar.rays
-                        )));
+                        "the policy takes {} inputs but the LiDAR gives {} rays + {} state inputs \
+                         (observation {}) = {want}",
+                        policy.input_dim(),
+                        cfg.lidar.rays,
+                        observation.state_dim(),
+                        observation.name()
+                    )));
                 }
                 filter.params.p = policy.config().gains.p.to_vec();
                 SimReference::Policy(PolicyReference {

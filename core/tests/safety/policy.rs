@@ -510,6 +510,42 @@ fn forward_with_prefix_equals_forward() {
 }
 
 #[wasm_bindgen_test(unsupported = test)]
+fn the_observation_is_recorded_only_when_it_is_not_the_papers() {
+    let x = [10.0, -1.5, 0.05, 19.0];
+    let u = [0.01, -0.3];
+    assert_eq!(Observation::Paper.state_dim(), 4);
+    assert_eq!(Observation::Lane.state_dim(), 5);
+    assert_eq!(
+        Observation::Paper.inputs(&x, &u)[..4],
+        [0.01f32, -0.3, 0.05, 19.0]
+    );
+    assert_eq!(
+        Observation::Lane.inputs(&x, &u)[..5],
+        [0.01f32, -0.3, -1.5, 0.05, 19.0]
+    );
+    // The paper's observation is the default and is not written, so older files read the
+    // same and the paper's models are written as before.
+    let paper = ModelConfig::default_shape(Kind::Dcbf);
+    assert!(!paper.to_json().contains("observation"));
+    let mut lane = paper.clone();
+    lane.observation = Observation::Lane;
+    lane.layers[0] = 105;
+    lane.input_mean = vec![0.0; 105];
+    lane.input_std = vec![1.0; 105];
+    let text = lane.to_json();
+    assert!(text.contains("\"observation\": \"lane\""), "{text}");
+    assert_eq!(ModelConfig::from_json(text.as_bytes()).unwrap(), lane);
+    // Too few inputs for the observation's state inputs; an unknown observation.
+    let mut short = lane.clone();
+    short.layers[0] = 5;
+    short.input_mean = vec![0.0; 5];
+    short.input_std = vec![1.0; 5];
+    assert_eq!(config_field(&short.validate().unwrap_err()), "layers[0]");
+    let err = ModelConfig::from_json(text.replace("\"lane\"", "\"radar\"").as_bytes()).unwrap_err();
+    assert!(matches!(err, PolicyError::Json { .. }), "{err}");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
 fn every_kernel_sums_in_the_documented_order_to_the_last_bit() {
     assert!(Kernel::best().available());
     for k in [Kernel::Portable, Kernel::Avx2] {

@@ -4,7 +4,7 @@
 use dcbf_core::closed_loop::EpisodeError;
 use dcbf_core::integrator::Dopri5Options;
 use dcbf_core::lidar::LidarConfig;
-use dcbf_core::policy::{Kind, ModelConfig, Policy};
+use dcbf_core::policy::{Kind, ModelConfig, Observation, Policy};
 use dcbf_core::prelude::*;
 use dcbf_core::sampler::StartSampler;
 use dcbf_core::scenario::Scenario;
@@ -133,6 +133,73 @@ fn a_policy_drives_the_loop_and_the_filter_keeps_it_safe() {
         assert!((s[1].t - 0.01).abs() < 1e-12 && s.last().unwrap().t == 10.0);
     }
     assert!(worst >= -1e-3, "min b {worst}");
+}
+
+/// A network of the default shape reading `observation` (105 inputs for the lane one).
+fn observing(observation: Observation, seed: u64) -> Policy {
+    let mut c = ModelConfig::default_shape(Kind::Dcbf);
+    c.observation = observation;
+    c.layers[0] = 100 + observation.state_dim();
+    c.input_mean = vec![0.0; c.layers[0]];
+    c.input_std = vec![1.0; c.layers[0]];
+    Policy::random(c, seed).unwrap()
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_lane_observing_policy_sees_the_lateral_offset_and_stays_safe() {
+    let cfg = config(
+        Controller::Dcbf,
+        0.4,
+        Method::Dopri5(Dopri5Options::default()),
+    );
+    let mut worst = f64::INFINITY;
+    for seed in 0..4 {
+        let policy = observing(Observation::Lane, seed);
+        let mut sim = Simulation::new(
+            cfg.clone(),
+            &scenario(200 + seed),
+            ReferenceSpec::Policy(Box::new(policy)),
+        )
+        .unwrap();
+        sim.run().unwrap();
+        worst = worst.min(sim.metrics().min_b);
+    }
+    assert!(worst >= -1e-3, "min b {worst}");
+    // The same start moved sideways changes a lane policy's first control, since py is one of
+    // its inputs; the paper's policy at the same LiDAR, δ, a, θ, v would not see it (its inputs
+    // would only differ through the scan, so the test keeps the vehicle out of range).
+    let first_y = |policy: &Policy, py: f64| {
+        let mut s = scenario(7);
+        s.start.x[1] = py;
+        let mut obstacle = s.start.obstacle;
+        obstacle.x0 -= 500.0;
+        s.start.obstacle = obstacle;
+        let mut sim = Simulation::new(
+            cfg.clone(),
+            &s,
+            ReferenceSpec::Policy(Box::new(policy.clone())),
+        )
+        .unwrap();
+        sim.step().unwrap();
+        sim.state()[4..6].to_vec()
+    };
+    let lane = observing(Observation::Lane, 9);
+    assert_ne!(first_y(&lane, 0.5), first_y(&lane, -0.5));
+    let paper = observing(Observation::Paper, 9);
+    assert_eq!(first_y(&paper, 0.5), first_y(&paper, -0.5));
+    // A lane network with the paper's input count is refused by name.
+    let mut c = ModelConfig::default_shape(Kind::Dcbf);
+    c.observation = Observation::Lane;
+    let err = Simulation::new(
+        cfg.clone(),
+        &scenario(1),
+        ReferenceSpec::Policy(Box::new(Policy::random(c, 1).unwrap())),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, SimError::Config(ref m) if m.contains("observation lane") && m.contains("105")),
+        "{err}"
+    );
 }
 
 #[wasm_bindgen_test(unsupported = test)]

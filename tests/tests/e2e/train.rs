@@ -17,16 +17,21 @@ fn temp_dir(name: &str) -> PathBuf {
 #[test]
 fn a_trained_model_is_read_by_core_and_equals_candles_forward() {
     let data = dataset("parity");
+    let mut paper = None;
     for (kind, extra) in [
         ("dcbf", vec![]),
         ("node", vec![]),
         ("dcbf", vec!["--theta-p", "param", "--solver", "dopri5"]),
+        ("dcbf", vec!["--observation", "lane"]),
     ] {
         let out = temp_dir(&format!("parity-{kind}-{}", extra.len()));
         let mut args = train_args(data.to_str().unwrap(), kind, out.to_str().unwrap(), "2");
         args.extend(extra.iter().copied());
         let report = trainer(&args).unwrap();
         assert!(report.contains("epoch 2:"), "{report}");
+        if kind == "dcbf" && extra.is_empty() {
+            paper = Some(out.clone());
+        }
         for f in [
             "model.json",
             "model.safetensors",
@@ -52,6 +57,16 @@ fn a_trained_model_is_read_by_core_and_equals_candles_forward() {
             config.gains.p.iter().all(|&p| p >= 2.0),
             "gains stay at or above the case study's"
         );
+        let lane = extra.contains(&"lane");
+        assert_eq!(
+            config.observation,
+            if lane {
+                dcbf_core::policy::Observation::Lane
+            } else {
+                dcbf_core::policy::Observation::Paper
+            }
+        );
+        assert_eq!(config.layers[0], if lane { 105 } else { 104 });
         if extra.contains(&"fixed") {
             assert_eq!(
                 config.theta_p,
@@ -95,6 +110,17 @@ fn a_trained_model_is_read_by_core_and_equals_candles_forward() {
             "{kind}: candle and dcbf-core differ by {worst:e}"
         );
     }
+    // Warm-starting from a model that reads another observation is refused by name.
+    let paper = paper.expect("the paper's dCBF model was trained");
+    let out = temp_dir("parity-mismatch");
+    let mut args = train_args(data.to_str().unwrap(), "dcbf", out.to_str().unwrap(), "1");
+    args.extend(["--init", paper.to_str().unwrap(), "--observation", "lane"]);
+    let err = trainer(&args).unwrap_err().to_string();
+    assert!(
+        err.contains("observation paper") && err.contains("lane"),
+        "{err}"
+    );
+    assert!(!out.join("model.json").exists());
 }
 
 #[test]

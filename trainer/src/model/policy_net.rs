@@ -15,15 +15,14 @@ use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use dcbf_core::policy::{Activation, ModelConfig, ThetaP, OUTPUT_DIM};
 use dcbf_core::rng::SplitMix64;
 
-/// Inputs after the LiDAR block: `δ, a, θ, v`.
-pub const REST_DIM: usize = 4;
-
 /// The policy network: an MLP with an optional ϑp head.
 #[derive(Debug, Clone)]
 pub struct PolicyNet {
     layers: Vec<Linear>,
     theta_head: Option<(Linear, f64)>,
     activation: Activation,
+    /// Inputs after the LiDAR block (the observation's state inputs).
+    rest_dim: usize,
     /// `[1, in]`, in the weights' dtype.
     mean: Tensor,
     /// `[1, in]`, in the weights' dtype.
@@ -42,12 +41,6 @@ impl PolicyNet {
         config
             .validate()
             .map_err(|e| candle_core::Error::Msg(format!("invalid model config: {e}")))?;
-        if config.layers[0] <= REST_DIM {
-            candle_core::bail!(
-                "invalid model config: {} inputs leave no LiDAR block before the {REST_DIM} state inputs",
-                config.layers[0]
-            );
-        }
         let dtype = vb.dtype();
         let device = vb.device().clone();
         let mut layers = Vec::with_capacity(config.layers.len() - 1);
@@ -75,6 +68,7 @@ impl PolicyNet {
             layers,
             theta_head,
             activation: config.activation,
+            rest_dim: config.observation.state_dim(),
             mean: row(&config.input_mean)?,
             std: row(&config.input_std)?,
             scale: row(&scale)?,
@@ -87,17 +81,17 @@ impl PolicyNet {
     /// (`None` in fixed mode: the constant is in the config).
     pub fn forward(&self, input: &Tensor) -> Result<(Tensor, Option<Tensor>)> {
         let n_in = self.input_dim();
-        let n_prefix = n_in - REST_DIM;
+        let n_prefix = n_in - self.rest_dim;
         let prefix = self.prefix(&input.narrow(1, 0, n_prefix)?)?;
-        self.forward_with_prefix(&prefix, &input.narrow(1, n_prefix, REST_DIM)?)
+        self.forward_with_prefix(&prefix, &input.narrow(1, n_prefix, self.rest_dim)?)
     }
 
     /// The first layer's pre-activation from the LiDAR block of the input alone, bias
-    /// included: `W₀[:, :R] · norm(lidar) + b₀` `[B, hidden_0]` for `lidar` `[B, R]`, `R = in −
-    /// 4`. Held over a period, it is what [`PolicyNet::forward_with_prefix`] completes (as
+    /// included: `W₀[:, :R] · norm(lidar) + b₀` `[B, hidden_0]` for `lidar` `[B, R]`, `R = in −`
+    /// the observation's state inputs. Held over a period, it is what [`PolicyNet::forward_with_prefix`] completes (as
     /// `dcbf_core::policy::Policy::set_prefix` does for inference).
     pub fn prefix(&self, lidar: &Tensor) -> Result<Tensor> {
-        let n_prefix = self.input_dim() - REST_DIM;
+        let n_prefix = self.input_dim() - self.rest_dim;
         let x = lidar.to_dtype(self.dtype)?;
         let x = x
             .broadcast_sub(&self.mean.narrow(1, 0, n_prefix)?)?
@@ -111,19 +105,20 @@ impl PolicyNet {
         }
     }
 
-    /// Completes [`PolicyNet::prefix`] with the last four inputs `rest` `[B, 4]` = `(δ, a, θ,
-    /// v)` (raw) and runs the remaining layers. Same outputs as [`PolicyNet::forward`].
+    /// Completes [`PolicyNet::prefix`] with the state inputs `rest` (raw, `[B, 4]` = `(δ, a, θ,
+    /// v)` for the paper's observation, `[B, 5]` with `py` for the lane one) and runs the
+    /// remaining layers. Same outputs as [`PolicyNet::forward`].
     pub fn forward_with_prefix(
         &self,
         prefix: &Tensor,
         rest: &Tensor,
     ) -> Result<(Tensor, Option<Tensor>)> {
-        let n_prefix = self.input_dim() - REST_DIM;
+        let n_prefix = self.input_dim() - self.rest_dim;
         let x = rest.to_dtype(self.dtype)?;
         let x = x
-            .broadcast_sub(&self.mean.narrow(1, n_prefix, REST_DIM)?)?
-            .broadcast_div(&self.std.narrow(1, n_prefix, REST_DIM)?)?;
-        let w = self.layers[0].weight().narrow(1, n_prefix, REST_DIM)?;
+            .broadcast_sub(&self.mean.narrow(1, n_prefix, self.rest_dim)?)?
+            .broadcast_div(&self.std.narrow(1, n_prefix, self.rest_dim)?)?;
+        let w = self.layers[0].weight().narrow(1, n_prefix, self.rest_dim)?;
         let mut h = (prefix + x.matmul(&w.t()?)?)?;
         let n = self.layers.len();
         let mut h_last = None;

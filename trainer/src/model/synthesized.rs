@@ -409,11 +409,15 @@ impl TrainModel {
         } else {
             Tensor::full(-1.0, (b, 2), &Device::Cpu)?.to_dtype(dtype)?
         };
+        // The observation's state inputs after `δ, a`: `θ, v` (the paper's) or `py, θ, v`, one
+        // contiguous run of `x`'s columns, as `Observation::inputs` gives them to the core.
+        let columns = self.config.observation.state_columns();
+        let (state_first, state_len) = (columns[0], columns.len());
         let mut rhs = |tau: f64, s: &Tensor| -> Result<Tensor> {
             let x = s.narrow(1, 0, 4)?;
             let u = s.narrow(1, 4, 2)?;
             let xdot = self.system.apply(&x, &u)?;
-            let rest = Tensor::cat(&[&u, &x.narrow(1, 2, 2)?], 1)?;
+            let rest = Tensor::cat(&[&u, &x.narrow(1, state_first, state_len)?], 1)?;
             let (y, theta_head) = self.net.forward_with_prefix(&prefix, &rest)?;
             let udot = match &gains {
                 None => y,

@@ -34,6 +34,35 @@ pub enum ThetaArg {
     Fixed,
 }
 
+/// `--observation`: the state inputs after the LiDAR block.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObservationArg {
+    /// The paper's `(δ, a, θ, v)`.
+    #[default]
+    Paper,
+    /// The paper's and the lateral offset `py` from the lane's centre, `(δ, a, py, θ, v)`.
+    Lane,
+}
+
+impl ObservationArg {
+    /// The core's observation.
+    pub fn observation(self) -> dcbf_core::policy::Observation {
+        match self {
+            Self::Paper => dcbf_core::policy::Observation::Paper,
+            Self::Lane => dcbf_core::policy::Observation::Lane,
+        }
+    }
+
+    /// The argument that names `observation`.
+    pub fn of(observation: dcbf_core::policy::Observation) -> Self {
+        match observation {
+            dcbf_core::policy::Observation::Paper => Self::Paper,
+            dcbf_core::policy::Observation::Lane => Self::Lane,
+        }
+    }
+}
+
 /// Arguments of `trainer train`.
 #[derive(Clone, Debug, Args, Serialize, Deserialize)]
 pub struct TrainArgs {
@@ -75,6 +104,12 @@ pub struct TrainArgs {
     /// How ϑp is trained (dCBF only).
     #[arg(long, value_enum, default_value = "head")]
     pub theta_p: ThetaArg,
+    /// The state inputs after the LiDAR block: the paper's `(δ, a, θ, v)`, or `lane` with the
+    /// lateral offset `py` from the lane's centre too (recorded in model.json; an `--init`
+    /// model must read the same).
+    #[arg(long, value_enum, default_value = "paper")]
+    #[serde(default)]
+    pub observation: ObservationArg,
     /// Barrier mode of the dCBF rows trained through: disk (the paper's) or footprint (the
     /// car's rectangle); recorded in model.json (dCBF only).
     #[arg(long, value_enum, default_value = "disk")]

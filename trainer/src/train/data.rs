@@ -17,14 +17,17 @@ pub(super) fn mean_std(values: impl Iterator<Item = f64> + Clone, floor: f64) ->
 /// Normalisation of the inputs and scale of the outputs, from the training episodes.
 pub fn fit_config(
     kind: Kind,
+    observation: Observation,
     train: &[&dataset::EpisodeData],
     rays: usize,
     dt: f64,
 ) -> ModelConfig {
     let mut c = ModelConfig::default_shape(kind);
-    c.layers[0] = rays + 4;
-    let mut mean = Vec::with_capacity(rays + 4);
-    let mut std = Vec::with_capacity(rays + 4);
+    c.observation = observation;
+    let n_in = rays + observation.state_dim();
+    c.layers[0] = n_in;
+    let mut mean = Vec::with_capacity(n_in);
+    let mut std = Vec::with_capacity(n_in);
     for r in 0..rays {
         let col = train
             .iter()
@@ -33,10 +36,19 @@ pub fn fit_config(
         mean.push(m as f32);
         std.push(s as f32);
     }
-    let cols: [(usize, usize, f64); 4] = [(0, 2, 1e-3), (1, 2, 1e-2), (2, 4, 1e-2), (3, 4, 0.1)];
-    for (i, (j, width, floor)) in cols.into_iter().enumerate() {
+    // (column, row width, floor of the std): δ, a from `u`, then the observation's columns of
+    // the state (py 0.1 m, θ 1e-2 rad, v 0.1 m/s).
+    let floors = [0.1, 0.1, 1e-2, 0.1];
+    let mut cols: Vec<(bool, usize, usize, f64)> = vec![(true, 0, 2, 1e-3), (true, 1, 2, 1e-2)];
+    cols.extend(
+        observation
+            .state_columns()
+            .iter()
+            .map(|&j| (false, j, 4, floors[j])),
+    );
+    for (from_u, j, width, floor) in cols {
         let col = train.iter().flat_map(move |e| {
-            let v = if i < 2 { &e.u } else { &e.state };
+            let v = if from_u { &e.u } else { &e.state };
             v.iter().skip(j).step_by(width).copied()
         });
         let (m, s) = mean_std(col, floor);

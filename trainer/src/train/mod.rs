@@ -30,7 +30,7 @@ use clap::{Args, ValueEnum};
 use dcbf_core::config::CaseStudy;
 use dcbf_core::integrator::Dopri5Options;
 use dcbf_core::lidar::add_noise;
-use dcbf_core::policy::{Kind, ModelConfig};
+use dcbf_core::policy::{Kind, ModelConfig, Observation};
 use dcbf_core::rng::SimRng;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -44,7 +44,7 @@ mod data;
 mod step;
 
 use args::{check_args, solver_of};
-pub use args::{ModelArg, ThetaArg, TrainArgs, TrainSolver};
+pub use args::{ModelArg, ObservationArg, ThetaArg, TrainArgs, TrainSolver};
 use checkpoint::{load_init, load_into, read_checkpoint, write_best, write_checkpoint};
 use data::{check_dataset, gather, split};
 pub use data::{epoch_plan, epoch_rng, fit_config, loss_scale};
@@ -151,12 +151,23 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let (config, scale) = match (&resumed, &init) {
         (Some(s), _) => (s.config.clone(), s.loss_scale),
         (None, Some((c, _))) => {
+            if c.observation != args.observation.observation() {
+                bail!(
+                    "--init {}: the model reads observation {}, --observation is {}",
+                    args.init.as_deref().unwrap_or(Path::new("")).display(),
+                    c.observation.name(),
+                    args.observation.observation().name()
+                );
+            }
             let mut c = c.clone();
             c.kind = kind;
             c.training = None;
             (c, loss_scale(&train))
         }
-        (None, None) => (fit_config(kind, &train, rays, case.dt), loss_scale(&train)),
+        (None, None) => (
+            fit_config(kind, args.observation.observation(), &train, rays, case.dt),
+            loss_scale(&train),
+        ),
     };
     let theta_mode = match args.theta_p {
         ThetaArg::Head => ThetaMode::Head,
