@@ -283,16 +283,6 @@ impl ModelConfig {
             ));
         }
         let input_dim = self.layers[0];
-        if input_dim <= self.observation.state_dim() {
-            return Err(config_err(
-                "layers[0]",
-                format!(
-                    "{input_dim} inputs leave no LiDAR block before the {} state inputs of observation {}",
-                    self.observation.state_dim(),
-                    self.observation.name()
-                ),
-            ));
-        }
         check_len("input_mean", self.input_mean.len(), input_dim, "layers[0]")?;
         check_len("input_std", self.input_std.len(), input_dim, "layers[0]")?;
         check_values("input_mean", &self.input_mean, false)?;

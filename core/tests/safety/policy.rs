@@ -535,12 +535,8 @@ fn the_observation_is_recorded_only_when_it_is_not_the_papers() {
     let text = lane.to_json();
     assert!(text.contains("\"observation\": \"lane\""), "{text}");
     assert_eq!(ModelConfig::from_json(text.as_bytes()).unwrap(), lane);
-    // Too few inputs for the observation's state inputs; an unknown observation.
-    let mut short = lane.clone();
-    short.layers[0] = 5;
-    short.input_mean = vec![0.0; 5];
-    short.input_std = vec![1.0; 5];
-    assert_eq!(config_field(&short.validate().unwrap_err()), "layers[0]");
+    // An unknown observation. (A count of inputs that does not fit the observation is the
+    // runner's check: the simulator and the trainer name it.)
     let err = ModelConfig::from_json(text.replace("\"lane\"", "\"radar\"").as_bytes()).unwrap_err();
     assert!(matches!(err, PolicyError::Json { .. }), "{err}");
 }

@@ -41,6 +41,14 @@ impl PolicyNet {
         config
             .validate()
             .map_err(|e| candle_core::Error::Msg(format!("invalid model config: {e}")))?;
+        let rest_dim = config.observation.state_dim();
+        if config.layers[0] <= rest_dim {
+            candle_core::bail!(
+                "invalid model config: {} inputs leave no LiDAR block before the {rest_dim} state inputs of observation {}",
+                config.layers[0],
+                config.observation.name()
+            );
+        }
         let dtype = vb.dtype();
         let device = vb.device().clone();
         let mut layers = Vec::with_capacity(config.layers.len() - 1);
@@ -68,7 +76,7 @@ impl PolicyNet {
             layers,
             theta_head,
             activation: config.activation,
-            rest_dim: config.observation.state_dim(),
+            rest_dim,
             mean: row(&config.input_mean)?,
             std: row(&config.input_std)?,
             scale: row(&scale)?,
