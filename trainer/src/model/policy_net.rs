@@ -95,9 +95,10 @@ impl PolicyNet {
     }
 
     /// The first layer's pre-activation from the LiDAR block of the input alone, bias
-    /// included: `W₀[:, :R] · norm(lidar) + b₀` `[B, hidden_0]` for `lidar` `[B, R]`, `R = in −`
-    /// the observation's state inputs. Held over a period, it is what [`PolicyNet::forward_with_prefix`] completes (as
-    /// `dcbf_core::policy::Policy::set_prefix` does for inference).
+    /// included: `W₀[:, :R] · norm(lidar) + b₀` `[B, hidden_0]` for `lidar` `[B, R]`, `R` the
+    /// inputs less the observation's state inputs. Held over a period, it is what
+    /// [`PolicyNet::forward_with_prefix`] completes (as `dcbf_core::policy::Policy::set_prefix`
+    /// does for inference).
     pub fn prefix(&self, lidar: &Tensor) -> Result<Tensor> {
         let n_prefix = self.input_dim() - self.rest_dim;
         let x = lidar.to_dtype(self.dtype)?;

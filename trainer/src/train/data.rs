@@ -36,8 +36,8 @@ pub fn fit_config(
         mean.push(m as f32);
         std.push(s as f32);
     }
-    // (column, row width, floor of the std): δ, a from `u`, then the observation's columns of
-    // the state (py 0.1 m, θ 1e-2 rad, v 0.1 m/s).
+    // (from `u`?, column, row width, floor of the std): δ, a from `u`, then the observation's
+    // columns of the state (py 0.1 m, θ 1e-2 rad, v 0.1 m/s).
     let floors = [0.1, 0.1, 1e-2, 0.1];
     let mut cols: Vec<(bool, usize, usize, f64)> = vec![(true, 0, 2, 1e-3), (true, 1, 2, 1e-2)];
     cols.extend(
