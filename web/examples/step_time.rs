@@ -39,12 +39,13 @@ fn main() {
     // Each case on the fastest kernel, then (`<key>_portable`) on the portable one, whose lanes
     // are as wide as wasm's: the browser test reports its ratio against both.
     let mut portable = models.clone();
-    let kernels: Vec<(&Models, &str)> =
-        if portable.set_kernel(Kernel::Portable).is_ok() && Kernel::best() != Kernel::Portable {
-            vec![(&models, ""), (&portable, "_portable")]
-        } else {
-            vec![(&models, "")]
-        };
+    portable
+        .set_kernel(Kernel::Portable)
+        .unwrap_or_else(|_| panic!("every CPU runs the portable kernel"));
+    let mut kernels = vec![(&models, "")];
+    if Kernel::best() != Kernel::Portable {
+        kernels.push((&portable, "_portable"));
+    }
     for (models, suffix) in kernels {
         for (key, barrier, controller, solver) in CASES {
             let run = || {

@@ -47,10 +47,9 @@ impl Models {
     /// natively, to time the page's work on the lanes wasm has). A kernel this CPU lacks is an
     /// error and changes nothing.
     pub fn set_kernel(&mut self, kernel: Kernel) -> Result<(), PolicyError> {
-        let (mut node, mut dcbf) = (self.node.clone(), self.dcbf.clone());
-        node.set_kernel(kernel)?;
-        dcbf.set_kernel(kernel)?;
-        (self.node, self.dcbf) = (node, dcbf);
-        Ok(())
+        // Whether a kernel runs depends on the CPU alone: if the first policy takes it, so does
+        // the second, and a refusal leaves both as they were.
+        self.node.set_kernel(kernel)?;
+        self.dcbf.set_kernel(kernel)
     }
 }

@@ -119,13 +119,7 @@ impl Kernel {
 
     /// Whether this CPU (and build target) runs the kernel.
     pub fn available(self) -> bool {
-        match self {
-            Self::Portable => true,
-            #[cfg(target_arch = "x86_64")]
-            Self::Avx2 => pulp::x86::V3::try_new().is_some(),
-            #[cfg(not(target_arch = "x86_64"))]
-            Self::Avx2 => false,
-        }
+        Dispatch::new(self).is_some()
     }
 
     /// Its name, as [`Kernel::parse`] reads it.
