@@ -44,7 +44,7 @@ use dcbf_core::qp::{
 };
 use dcbf_core::safety::Safety;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Columns of the per-sample problem row.
 pub mod col {
@@ -277,7 +277,13 @@ impl BarrierOp {
     /// `u̇*` `[B, 2]` for references `y` `[B, 2]` and problem rows `problem` `[B, PROBLEM_DIM]`,
     /// differentiable with respect to both (candle autograd).
     pub fn apply(&self, y: &Tensor, problem: &Tensor) -> Result<Tensor> {
-        y.apply_op2(problem, self.clone())
+        y.apply_op2(
+            problem,
+            BarrierUse {
+                op: self.clone(),
+                solves: Mutex::new(None),
+            },
+        )
     }
 
     fn feasibility(&self) -> Option<&FeasibilityConfig> {
@@ -450,27 +456,25 @@ impl BarrierOp {
     /// Gradient of one sample: given `∂L/∂u̇*` (`grad_out`, length 2), returns `∂L/∂y` and
     /// `∂L/∂problem` (length [`PROBLEM_DIM`], zero in the constant columns).
     ///
-    /// Re-solves the sample (the solver is deterministic) and evaluates the rows with their
-    /// gradients, then chains `dcbf_core::qp::backward` through them (and, for a relaxed
-    /// solve, through the relaxation slack).
+    /// Solves the sample and evaluates the rows with their gradients, then chains
+    /// `dcbf_core::qp::backward` through them (and, for a relaxed solve, through the
+    /// relaxation slack).
     pub fn grad_sample(
         &self,
         y: &[f64],
         problem: &[f64],
         grad_out: &[f64],
     ) -> Result<([f64; NU], [f64; PROBLEM_DIM])> {
-        let mut qp = DenseQp::new();
-        let mut work = SampleSolve::default();
+        let work = self.solve_sample(y, problem)?;
         let mut rg = DcbfRowGrad::default();
         let mut qg = QpGrad::new();
-        self.grad_sample_with(&mut qp, &mut work, &mut rg, &mut qg, y, problem, grad_out)
+        self.grad_sample_with(&work, &mut rg, &mut qg, y, problem, grad_out)
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// [`BarrierOp::grad_sample`] from the sample's solve `work` (what the forward pass kept).
     fn grad_sample_with(
         &self,
-        qp: &mut DenseQp,
-        work: &mut SampleSolve,
+        work: &SampleSolve,
         rg: &mut DcbfRowGrad,
         qg: &mut QpGrad,
         y: &[f64],
@@ -480,7 +484,6 @@ impl BarrierOp {
         if grad_out.len() != NU {
             candle_core::bail!("barrier op: grad has {} entries, need {NU}", grad_out.len());
         }
-        self.solve_sample_with(qp, y, problem, work)?;
         let s = self.unpack(problem)?;
         let p = QpProblem {
             weights: &WEIGHTS,
@@ -555,7 +558,15 @@ impl BarrierOp {
     }
 }
 
-impl CustomOp2 for BarrierOp {
+/// One application of the op (the node candle's graph holds): the forward pass keeps each
+/// sample's solve for the backward pass, which would otherwise solve it again (the solver is
+/// deterministic: the same solve either way).
+struct BarrierUse {
+    op: BarrierOp,
+    solves: Mutex<Option<Vec<SampleSolve>>>,
+}
+
+impl CustomOp2 for BarrierUse {
     fn name(&self) -> &'static str {
         "dcbf-barrier"
     }
@@ -578,16 +589,19 @@ impl CustomOp2 for BarrierOp {
         let mut qp = DenseQp::new();
         let mut work = SampleSolve::default();
         let mut out = Vec::with_capacity(b * NU);
+        let mut solves = Vec::with_capacity(b);
         for i in 0..b {
-            self.solve_sample_with(
-                &mut qp,
-                &y[i * NU..(i + 1) * NU],
-                &prob[i * PROBLEM_DIM..(i + 1) * PROBLEM_DIM],
-                &mut work,
-            )
-            .map_err(|e| err(format!("sample {i}: {e}")))?;
+            self.op
+                .solve_sample_with(
+                    &mut qp,
+                    &y[i * NU..(i + 1) * NU],
+                    &prob[i * PROBLEM_DIM..(i + 1) * PROBLEM_DIM],
+                    &mut work,
+                )
+                .map_err(|e| err(format!("sample {i}: {e}")))?;
             out.extend_from_slice(&work.solution.yhat);
-            let c = &self.counters;
+            solves.push(work.clone());
+            let c = &self.op.counters;
             c.solved.fetch_add(1, Ordering::Relaxed);
             if work.dcbf_active() {
                 c.safety_active.fetch_add(1, Ordering::Relaxed);
@@ -599,6 +613,10 @@ impl CustomOp2 for BarrierOp {
                 c.relaxed.fetch_add(1, Ordering::Relaxed);
             }
         }
+        *self
+            .solves
+            .lock()
+            .map_err(|_| err("barrier op: a forward pass panicked"))? = Some(solves);
         let storage = match s1 {
             CpuStorage::F32(_) => CpuStorage::F32(out.iter().map(|&v| v as f32).collect()),
             _ => CpuStorage::F64(out),
@@ -616,17 +634,24 @@ impl CustomOp2 for BarrierOp {
         let (b, _, yv) = tensor_2d(y, "barrier op y")?;
         let (_, _, pv) = tensor_2d(problem, "barrier op problem")?;
         let (_, _, gv) = tensor_2d(grad_res, "barrier op gradient")?;
-        let mut qp = DenseQp::new();
-        let mut work = SampleSolve::default();
+        let solves = self
+            .solves
+            .lock()
+            .map_err(|_| err("barrier op: a forward pass panicked"))?
+            .take()
+            .ok_or_else(|| err("barrier op: this application's backward already ran"))?;
+        if solves.len() != b {
+            candle_core::bail!("barrier op: {} solves kept for {b} samples", solves.len());
+        }
         let mut rg = DcbfRowGrad::default();
         let mut qg = QpGrad::new();
         let mut dy = Vec::with_capacity(b * NU);
         let mut dp = Vec::with_capacity(b * PROBLEM_DIM);
-        for i in 0..b {
+        for (i, work) in solves.iter().enumerate() {
             let (gy, gp) = self
+                .op
                 .grad_sample_with(
-                    &mut qp,
-                    &mut work,
+                    work,
                     &mut rg,
                     &mut qg,
                     &yv[i * NU..(i + 1) * NU],

@@ -15,6 +15,8 @@ use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use dcbf_core::policy::{Activation, ModelConfig, ThetaP, OUTPUT_DIM};
 use dcbf_core::rng::SplitMix64;
 
+use super::net_op::NetTape;
+
 /// The policy network: an MLP with an optional ϑp head.
 #[derive(Debug, Clone)]
 pub struct PolicyNet {
@@ -123,10 +125,7 @@ impl PolicyNet {
         rest: &Tensor,
     ) -> Result<(Tensor, Option<Tensor>)> {
         let n_prefix = self.input_dim() - self.rest_dim;
-        let x = rest.to_dtype(self.dtype)?;
-        let x = x
-            .broadcast_sub(&self.mean.narrow(1, n_prefix, self.rest_dim)?)?
-            .broadcast_div(&self.std.narrow(1, n_prefix, self.rest_dim)?)?;
+        let x = self.normalise_rest(rest)?;
         let w = self.layers[0].weight().narrow(1, n_prefix, self.rest_dim)?;
         let mut h = (prefix + x.matmul(&w.t()?)?)?;
         let n = self.layers.len();
@@ -151,6 +150,52 @@ impl PolicyNet {
             _ => None,
         };
         Ok((y, theta))
+    }
+
+    /// [`PolicyNet::forward_with_prefix`] through `tape`, one op for the layers after the
+    /// prefix: the same values bit for bit, with the gradients of those layers' weights summed
+    /// on the tape and handed to the store by [`NetTape::backward`] (see [`super::net_op`]).
+    pub fn forward_taped(
+        &self,
+        tape: &NetTape,
+        prefix: &Tensor,
+        rest: &Tensor,
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let out = tape.apply(prefix, &self.normalise_rest(rest)?)?;
+        let y = out.narrow(1, 0, OUTPUT_DIM)?.broadcast_mul(&self.scale)?;
+        let theta = match &self.theta_head {
+            Some((_, min)) => Some((softplus(&out.narrow(1, OUTPUT_DIM, 1)?)? + *min)?),
+            None => None,
+        };
+        Ok((y, theta))
+    }
+
+    /// A tape for the evaluations of one loss ([`PolicyNet::forward_taped`]); it copies the
+    /// weights, so make it after the last update. f64 weights only (training's dtype).
+    pub fn tape(&self) -> Result<NetTape> {
+        let dense: Vec<(Tensor, Option<Tensor>)> = self.layers[1..]
+            .iter()
+            .map(|l| (l.weight().clone(), l.bias().cloned()))
+            .collect();
+        let head = self
+            .theta_head
+            .as_ref()
+            .map(|(h, _)| (h.weight().clone(), h.bias().cloned()));
+        NetTape::new(
+            self.activation,
+            self.layers[0].weight(),
+            self.rest_dim,
+            &dense,
+            head,
+        )
+    }
+
+    /// The state inputs normalised, `(rest − mean) / std` over their columns.
+    fn normalise_rest(&self, rest: &Tensor) -> Result<Tensor> {
+        let n_prefix = self.input_dim() - self.rest_dim;
+        rest.to_dtype(self.dtype)?
+            .broadcast_sub(&self.mean.narrow(1, n_prefix, self.rest_dim)?)?
+            .broadcast_div(&self.std.narrow(1, n_prefix, self.rest_dim)?)
     }
 
     /// Number of inputs, `layers[0]`.

@@ -23,6 +23,7 @@ use dcbf_core::safety::Safety;
 use dcbf_core::system::Bicycle;
 
 use super::barrier_op::BarrierOp;
+use super::net_op::NetTape;
 use super::ode::{integrate, OdeStats, Solver};
 use super::policy_net::{seed_varmap, PolicyNet};
 use super::system_op::SystemOp;
@@ -384,10 +385,11 @@ impl TrainModel {
         Tensor::from_vec(out, (b, 2), &Device::Cpu)?.to_dtype(self.dtype)
     }
 
-    /// Integrates one period from the data's state and the current control `u` `[B, 2]`;
-    /// returns the control at the period's end `[B, 2]`.
+    /// Integrates one period from the data's state and the current control `u` `[B, 2]`, the
+    /// network evaluated on `tape`; returns the control at the period's end `[B, 2]`.
     pub fn period(
         &self,
+        tape: &NetTape,
         input: &PeriodInput,
         u: &Tensor,
         replay: Option<&[f64]>,
@@ -418,7 +420,7 @@ impl TrainModel {
             let u = s.narrow(1, 4, 2)?;
             let xdot = self.system.apply(&x, &u)?;
             let rest = Tensor::cat(&[&u, &x.narrow(1, state_first, state_len)?], 1)?;
-            let (y, theta_head) = self.net.forward_with_prefix(&prefix, &rest)?;
+            let (y, theta_head) = self.net.forward_taped(tape, &prefix, &rest)?;
             let udot = match &gains {
                 None => y,
                 Some(g) => {
@@ -442,18 +444,20 @@ impl TrainModel {
     /// The imitation loss of a batch: the mean over periods, samples and controls of
     /// `((u_pred − u_expert) / scale)²` at each period's end, with the control carried from
     /// period to period and the state reset to the data's at each period's start.
-    /// `replay` holds each period's accepted steps (gradient checks).
+    /// `replay` holds each period's accepted steps (gradient checks). The loss's gradient is
+    /// the returned tape's [`NetTape::backward`] (of the loss or of a multiple of it).
     pub fn sequence_loss(
         &self,
         batch: &SeqBatch,
         replay: Option<&[Vec<f64>]>,
-    ) -> Result<(Tensor, SeqStats)> {
+    ) -> Result<(Tensor, SeqStats, NetTape)> {
         let mut u = batch.u0.to_dtype(self.dtype)?;
         let mut total: Option<Tensor> = None;
         let mut stats = SeqStats::default();
+        let tape = self.net.tape()?;
         for (k, (input, target)) in batch.periods.iter().zip(&batch.targets).enumerate() {
             let steps = replay.map(|r| r[k].as_slice());
-            let (u_end, st) = self.period(input, &u, steps)?;
+            let (u_end, st) = self.period(&tape, input, &u, steps)?;
             stats.periods.push(st);
             let diff = (&u_end - target.to_dtype(self.dtype)?)?;
             let term = diff.sqr()?.broadcast_mul(&self.loss_weight)?.mean_all()?;
@@ -465,7 +469,7 @@ impl TrainModel {
         }
         let n = batch.periods.len().max(1) as f64;
         match total {
-            Some(t) => Ok(((t / n)?, stats)),
+            Some(t) => Ok(((t / n)?, stats, tape)),
             None => candle_core::bail!("empty sequence"),
         }
     }
@@ -580,9 +584,9 @@ mod tests {
     /// of the forward.
     fn check(m: &TrainModel, b: &SeqBatch, picks: &[&str], rel: f64) -> (usize, usize) {
         m.barrier.counters.take();
-        let (loss, stats) = m.sequence_loss(b, None).unwrap();
+        let (loss, stats, tape) = m.sequence_loss(b, None).unwrap();
         let (solved, active, _) = m.barrier.counters.take();
-        let grads = loss.backward().unwrap();
+        let grads = tape.backward(&loss).unwrap();
         let steps: Vec<Vec<f64>> = stats.periods.iter().map(|p| p.steps.clone()).collect();
         let lookup = |name: &str| -> Var {
             var_of(&m.net_vars, name)

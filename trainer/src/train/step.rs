@@ -11,10 +11,10 @@ pub(super) fn batch_loss(
 ) -> candle_core::Result<(f64, Vec<candle_core::backprop::GradStore>, usize)> {
     let total: usize = parts.iter().map(|p| p.u0.dims()[0]).sum();
     let run = |b: &SeqBatch| -> candle_core::Result<(f64, Option<candle_core::backprop::GradStore>, usize)> {
-        let (loss, stats) = model.sequence_loss(b, None)?;
+        let (loss, stats, tape) = model.sequence_loss(b, None)?;
         let loss = (loss * (b.u0.dims()[0] as f64 / total as f64))?;
         let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-        let grads = if grad { Some(loss.backward()?) } else { None };
+        let grads = if grad { Some(tape.backward(&loss)?) } else { None };
         Ok((value, grads, stats.rhs_evals()))
     };
     let results: Vec<candle_core::Result<_>> = if parts.len() == 1 {
