@@ -3,7 +3,7 @@
 //! (candle-nn ships SGD and AdamW only.)
 
 use candle_core::backprop::GradStore;
-use candle_core::{Result, Tensor, Var};
+use candle_core::{DType, Result, Tensor, Var};
 
 /// The optimiser state over a fixed list of variables.
 #[derive(Debug)]
@@ -106,13 +106,28 @@ impl RmsProp {
                 self.vars.len()
             );
         }
+        let values = |t: &Tensor| -> Result<Vec<f64>> {
+            if t.dtype() != DType::F64 {
+                candle_core::bail!("RMSprop updates f64 variables, got {:?}", t.dtype());
+            }
+            t.flatten_all()?.to_vec1::<f64>()
+        };
+        let (alpha, eps, lr) = (self.alpha, self.eps, self.lr);
         for ((v, sq), g) in self.vars.iter().zip(self.square_avg.iter_mut()).zip(grads) {
             if let Some(g) = g {
-                let new_sq = ((&*sq * self.alpha)? + (g.sqr()? * (1.0 - self.alpha))?)?;
-                let denom = (new_sq.sqrt()? + self.eps)?;
-                let update = (g.div(&denom)? * self.lr)?;
-                v.set(&v.as_tensor().sub(&update)?)?;
-                *sq = new_sq;
+                if g.dims() != v.dims() {
+                    candle_core::bail!("a gradient of shape {:?} for {:?}", g.dims(), v.dims());
+                }
+                let (mut w, mut s, g) = (values(v.as_tensor())?, values(sq)?, values(g)?);
+                // Element by element what the tensor expressions `s·α + g²·(1 − α)`,
+                // `√s + ε`, `g / · · lr` and `w − ·` compute (candle's `t * c` is `t·c + 0`).
+                for ((w, s), g) in w.iter_mut().zip(&mut s).zip(&g) {
+                    *s = (*s * alpha + 0.0) + ((g * g) * (1.0 - alpha) + 0.0);
+                    let denom = s.sqrt() * 1.0 + eps;
+                    *w -= (g / denom) * lr + 0.0;
+                }
+                v.set(&Tensor::from_vec(w, v.shape(), v.device())?)?;
+                *sq = Tensor::from_vec(s, v.shape(), v.device())?;
             }
         }
         Ok(())
