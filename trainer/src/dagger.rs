@@ -76,6 +76,10 @@ pub struct DaggerArgs {
     /// Seed of the roll-outs' starts, the evaluation set and the training.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// RMSprop learning rate of the class-K gains in each round's training (as `train
+    /// --lr-gains`; default: the --init model's, as its model.json records it).
+    #[arg(long = "lr-gains")]
+    pub lr_gains: Option<f64>,
     /// Start over in an `--out` folder that holds other data (a run's own folder resumes).
     #[arg(long)]
     pub force: bool,
@@ -282,8 +286,12 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     }
     let init = load_policy(&args.init)?;
     let kind = init.config().kind;
+    let lr_gains = args.lr_gains.or_else(|| {
+        let training = init.config().training.as_ref()?;
+        training.get("lr_gains")?.as_f64()
+    });
     let steps = base.manifest.config.steps;
-    let settings = format!(
+    let mut settings = format!(
         "data {} init {} rounds {} count {} label-every {} epochs {} batch {} seq {} noise {} validation {} seed {}",
         args.data.display(),
         args.init.display(),
@@ -297,6 +305,9 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.validation,
         args.seed
     );
+    if let Some(lr) = lr_gains {
+        settings.push_str(&format!(" lr-gains {lr}"));
+    }
     let history_path = args.out.join("history.json");
     let mut history: History = match std::fs::read(&history_path) {
         Ok(b) => {
@@ -465,6 +476,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             batch: args.batch,
             seq: args.seq,
             observation: crate::ObservationArg::of(init.config().observation),
+            lr_gains,
             init: Some(prev_model.clone()),
             ..base_args
         };

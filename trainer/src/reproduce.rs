@@ -88,6 +88,7 @@ pub(crate) fn train_args(
         batch: 20,
         seq: 10,
         lr: 1e-3,
+        lr_gains: None,
         noise: 0.6,
         theta_p: ThetaArg::Head,
         observation: crate::ObservationArg::Paper,

@@ -245,7 +245,12 @@ fn bad_input_is_refused_and_nothing_is_lost() {
     );
 
     // Flag values out of range.
-    for (flag, value) in [("--noise-max", "1.5"), ("--lr=-1", ""), ("--substeps", "0")] {
+    for (flag, value) in [
+        ("--noise-max", "1.5"),
+        ("--lr=-1", ""),
+        ("--lr-gains", "0"),
+        ("--substeps", "0"),
+    ] {
         let mut a = train_args(d, "node", "/nonexistent/never", "1");
         a.push(flag);
         if !value.is_empty() {
@@ -305,6 +310,40 @@ fn freeze_policy_trains_the_dcbf_parameters_alone() {
     let x = root.join("x");
     let mut a = train_args(d, "node", x.to_str().unwrap(), "1");
     a.push("--freeze-policy");
+    let e = trainer(&a).unwrap_err().to_string();
+    assert!(e.contains("--model dcbf"), "{e}");
+    let _ = fs::remove_dir_all(&root);
+}
+
+/// `--lr-gains`: model.json records the gains' own learning rate (and only when it is given);
+/// the flag is refused for the neural ODE. (That the rate reaches the gains' update is
+/// `dcbf_trainer::train::step`'s test; that each variable steps at its own rate, the
+/// optimiser's.)
+#[test]
+fn the_gains_learning_rate_is_recorded_and_needs_the_dcbf() {
+    let data = dataset("lr-gains");
+    let d = data.to_str().unwrap();
+    let root = temp_dir("lr-gains-models");
+    let run = |name: &str, lr_gains: Option<&str>| -> serde_json::Value {
+        let out = root.join(name);
+        let mut a = train_args(d, "dcbf", out.to_str().unwrap(), "1");
+        a.extend(["--feasibility", "off"]);
+        if let Some(lr) = lr_gains {
+            a.extend(["--lr-gains", lr]);
+        }
+        trainer(&a).unwrap();
+        serde_json::from_slice(&fs::read(out.join("model.json")).unwrap()).unwrap()
+    };
+    let (plain, fast) = (run("plain", None), run("fast", Some("0.05")));
+    assert!(
+        plain["training"].get("lr_gains").is_none(),
+        "{}",
+        plain["training"]
+    );
+    assert_eq!(fast["training"]["lr_gains"].as_f64(), Some(0.05));
+    let x = root.join("x");
+    let mut a = train_args(d, "node", x.to_str().unwrap(), "1");
+    a.extend(["--lr-gains", "0.05"]);
     let e = trainer(&a).unwrap_err().to_string();
     assert!(e.contains("--model dcbf"), "{e}");
     let _ = fs::remove_dir_all(&root);

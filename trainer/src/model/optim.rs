@@ -10,8 +10,8 @@ use candle_core::{DType, Result, Tensor, Var};
 pub struct RmsProp {
     vars: Vec<Var>,
     square_avg: Vec<Tensor>,
-    /// Learning rate.
-    pub lr: f64,
+    /// Learning rate, one per variable.
+    pub lr: Vec<f64>,
     /// Smoothing constant α.
     pub alpha: f64,
     /// ε added to the denominator.
@@ -19,16 +19,17 @@ pub struct RmsProp {
 }
 
 impl RmsProp {
-    /// RMSprop over `vars` with learning rate `lr` and PyTorch's defaults otherwise.
+    /// RMSprop over `vars` with learning rate `lr` (for each; change one through
+    /// [`RmsProp::lr`]) and PyTorch's defaults otherwise.
     pub fn new(vars: Vec<Var>, lr: f64) -> Result<Self> {
         let square_avg = vars
             .iter()
             .map(|v| v.as_tensor().zeros_like())
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
+            lr: vec![lr; vars.len()],
             vars,
             square_avg,
-            lr,
             alpha: 0.99,
             eps: 1e-8,
         })
@@ -112,8 +113,9 @@ impl RmsProp {
             }
             t.flatten_all()?.to_vec1::<f64>()
         };
-        let (alpha, eps, lr) = (self.alpha, self.eps, self.lr);
-        for ((v, sq), g) in self.vars.iter().zip(self.square_avg.iter_mut()).zip(grads) {
+        let (alpha, eps) = (self.alpha, self.eps);
+        let vars = self.vars.iter().zip(&self.lr);
+        for (((v, &lr), sq), g) in vars.zip(self.square_avg.iter_mut()).zip(grads) {
             if let Some(g) = g {
                 if g.dims() != v.dims() {
                     candle_core::bail!("a gradient of shape {:?} for {:?}", g.dims(), v.dims());
@@ -162,5 +164,29 @@ mod tests {
         }
         let got = v.as_tensor().to_vec1::<f64>().unwrap();
         assert!((got[0] - th[0]).abs() < 1e-12 && (got[1] - th[1]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn each_variable_steps_at_its_own_rate() {
+        // From v₀ = 0 the first step is lr · g / (√((1 − α) g²) + ε) ≈ 10 · lr, whatever g.
+        let a = Var::from_vec(vec![1.0f64, -3.0], 2, &Device::Cpu).unwrap();
+        let b = Var::from_vec(vec![1.0f64, -3.0], 2, &Device::Cpu).unwrap();
+        let mut opt = RmsProp::new(vec![a.clone(), b.clone()], 1e-3).unwrap();
+        opt.lr[1] = 3e-2;
+        let loss = (a.as_tensor().sqr().unwrap().sum_all().unwrap()
+            + b.as_tensor().sqr().unwrap().sum_all().unwrap())
+        .unwrap();
+        let g = opt.gradients(&[loss.backward().unwrap()]).unwrap();
+        opt.step(&g).unwrap();
+        for (var, lr) in [(&a, 1e-3), (&b, 3e-2)] {
+            let got = var.as_tensor().to_vec1::<f64>().unwrap();
+            for (x, x0) in got.iter().zip([1.0f64, -3.0]) {
+                let step = x0 - x;
+                assert!(
+                    (step - 10.0 * lr * x0.signum()).abs() < 1e-6 * lr,
+                    "lr {lr}: moved {step}"
+                );
+            }
+        }
     }
 }

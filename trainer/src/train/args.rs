@@ -97,6 +97,12 @@ pub struct TrainArgs {
     /// RMSprop learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// RMSprop learning rate of the class-K gains (dCBF only; default: --lr). RMSprop moves
+    /// a parameter by about its learning rate per step whatever its gradient's size, so at
+    /// 1e-3 the gains (about 2) move by at most a few units over a run.
+    #[arg(long = "lr-gains")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_gains: Option<f64>,
     /// Largest LiDAR noise level of the augmentation, in [0, 1] (each sequence draws its level
     /// up to it; 0 disables it). `simulate` and `eval` take `--noise`, the one level they run at.
     #[arg(long = "noise-max", alias = "noise", default_value_t = 0.6)]
@@ -159,6 +165,11 @@ pub(super) fn check_args(args: &TrainArgs) -> anyhow::Result<()> {
     }
     if !(args.lr.is_finite() && args.lr > 0.0) {
         bail!("--lr must be a positive number, got {}", args.lr);
+    }
+    if let Some(lr) = args.lr_gains {
+        if !(lr.is_finite() && lr > 0.0) {
+            bail!("--lr-gains must be a positive number, got {lr}");
+        }
     }
     if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
         bail!("--noise-max must be in [0, 1], got {}", args.noise);

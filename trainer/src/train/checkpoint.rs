@@ -24,6 +24,9 @@ pub(super) fn write_best(model: &TrainModel, out: &Path, state: &TrainState) -> 
         "data_manifest_sha256": state.data_manifest_sha256,
         "init": a.init,
     }));
+    if let (Some(lr), Some(t)) = (a.lr_gains, config.training.as_mut()) {
+        t["lr_gains"] = serde_json::json!(lr);
+    }
     crate::model::policy_net::save_model(&model.net_vars, &config, out)
 }
 

@@ -196,9 +196,15 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.freeze_policy && args.model != ModelArg::Dcbf {
         bail!("--freeze-policy trains the dCBF's parameters alone: it needs --model dcbf");
     }
+    if args.lr_gains.is_some() && args.model != ModelArg::Dcbf {
+        bail!("--lr-gains sets the dCBF's gains' learning rate: it needs --model dcbf");
+    }
     let mut trainer = Trainer::new(model, args.lr, threads, args.seq, rays, range)?;
     if args.freeze_policy {
         trainer.freeze_policy()?;
+    }
+    if let Some(lr) = args.lr_gains {
+        trainer.set_lr("extra.gains", lr)?;
     }
     let mut state = match resumed {
         Some(s) => {

@@ -112,6 +112,18 @@ impl Trainer {
         Ok(())
     }
 
+    /// Trains the variable `name` (as [`TrainModel::named_vars`] names it) at learning rate
+    /// `lr`; the others keep theirs.
+    pub fn set_lr(&mut self, name: &str, lr: f64) -> anyhow::Result<()> {
+        match self.names.iter().position(|n| n == name) {
+            Some(i) => {
+                self.opt.lr[i] = lr;
+                Ok(())
+            }
+            None => bail!("no trained variable `{name}`"),
+        }
+    }
+
     fn parts(
         &self,
         episodes: &[&dataset::EpisodeData],
@@ -161,5 +173,37 @@ impl Trainer {
         }
         let parts = self.parts(episodes, &picks, &mut SimRng::new(0))?;
         Ok(batch_loss(&self.model, &parts, false)?.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ode::Solver;
+    use crate::model::synthesized::ThetaMode;
+    use dcbf_core::config::CaseStudy;
+    use dcbf_core::policy::{Kind, ModelConfig};
+
+    #[test]
+    fn a_variable_can_train_at_its_own_rate() {
+        let model = TrainModel::new(
+            &CaseStudy::default(),
+            ModelConfig::default_shape(Kind::Dcbf),
+            ThetaMode::Head,
+            1.5,
+            Solver::Rk4 { substeps: 1 },
+            [0.1, 1.0],
+            DType::F64,
+            3,
+        )
+        .unwrap();
+        let mut t = Trainer::new(model, 1e-3, 1, 10, 100, 30.0).unwrap();
+        t.set_lr("extra.gains", 0.05).unwrap();
+        for (name, lr) in t.names.iter().zip(&t.opt.lr) {
+            let want = if name == "extra.gains" { 0.05 } else { 1e-3 };
+            assert_eq!(*lr, want, "{name}");
+        }
+        let e = t.set_lr("extra.nothing", 0.05).unwrap_err().to_string();
+        assert!(e.contains("extra.nothing"), "{e}");
     }
 }
