@@ -4,8 +4,8 @@
 //!
 //! Through candle's graph one evaluation is some twenty tensor operations, and its backward as
 //! many again, each allocating its result, zeroing and adding its gradient, and adding every
-//! use's weight gradient, transposed, into the weight's. [`NetUse`] does the same arithmetic as
-//! one node: the same matrix products, made by the same calls with the same layouts
+//! use's weight gradient, transposed, into the weight's. This op does the same arithmetic in one
+//! node: the same matrix products, made by the same calls with the same layouts
 //! ([`BackendStorage::matmul`], which candle's graph calls), and the same element-wise
 //! operations in the same order, so its outputs and gradients are bit-identical to the graph's
 //! ([`PolicyNet::forward_with_prefix`](super::policy_net::PolicyNet::forward_with_prefix), kept
