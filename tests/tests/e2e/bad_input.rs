@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use super::common::{snapshot, trainer};
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> super::common::ScratchDir {
     super::common::fresh_dir(&format!("bad-{name}"))
 }
 

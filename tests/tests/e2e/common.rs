@@ -18,16 +18,40 @@ pub fn subcommand(name: &str, args: &[&str]) -> anyhow::Result<String> {
     trainer(&all)
 }
 
+/// A scratch folder, removed when dropped (at the end of the test that holds it, passed or
+/// failed); it reads as the folder's path.
+#[derive(Debug)]
+pub struct ScratchDir(PathBuf);
+
+impl std::ops::Deref for ScratchDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for ScratchDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// A scratch folder `dcbf-e2e-<name>-<pid>` in the system's temporary folder, removed first (not
 /// created).
-pub fn temp_dir(name: &str) -> PathBuf {
+pub fn temp_dir(name: &str) -> ScratchDir {
     let dir = std::env::temp_dir().join(format!("dcbf-e2e-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    dir
+    ScratchDir(dir)
 }
 
 /// [`temp_dir`], created empty.
-pub fn fresh_dir(name: &str) -> PathBuf {
+pub fn fresh_dir(name: &str) -> ScratchDir {
     let dir = temp_dir(name);
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -55,7 +79,7 @@ pub fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 }
 
 /// A dataset of 4 expert episodes of 24 periods (3 train, 1 validation).
-pub fn dataset(name: &str) -> PathBuf {
+pub fn dataset(name: &str) -> ScratchDir {
     let dir = temp_dir(&format!("{name}-data"));
     trainer(&[
         "generate",

@@ -6,11 +6,10 @@ use dcbf_trainer::episode_csv::parse_csv;
 use dcbf_trainer::eval::table_from_dir;
 use dcbf_trainer::Cli;
 use std::fs;
-use std::path::PathBuf;
 
 use super::common::trainer;
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> super::common::ScratchDir {
     super::common::temp_dir(&format!("eval-{name}"))
 }
 

@@ -4,9 +4,8 @@ use clap::Parser;
 use dcbf_trainer::dataset::{load, sha256_hex};
 use dcbf_trainer::Cli;
 use std::fs;
-use std::path::PathBuf;
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> super::common::ScratchDir {
     super::common::temp_dir(&format!("gen-{name}"))
 }
 

@@ -10,7 +10,7 @@ use dcbf_trainer::{episode_path, Cli};
 use std::fs;
 use std::path::{Path, PathBuf};
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> super::common::ScratchDir {
     super::common::fresh_dir(name)
 }
 

@@ -7,10 +7,10 @@ use clap::Parser;
 use dcbf_trainer::{run, Cli};
 use serde_json::Value;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A fresh path under the temporary folder (not created).
-fn temp_path(name: &str) -> PathBuf {
+fn temp_path(name: &str) -> super::common::ScratchDir {
     super::common::temp_dir(&format!("soak-{name}"))
 }
 

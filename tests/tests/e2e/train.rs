@@ -6,11 +6,11 @@ use dcbf_core::policy::{ModelConfig, Policy};
 use dcbf_trainer::dataset::sha256_hex;
 use dcbf_trainer::model::policy_net::PolicyNet;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use super::common::{dataset, snapshot, train_args, trainer};
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> super::common::ScratchDir {
     super::common::temp_dir(&format!("train-{name}"))
 }
 
@@ -29,9 +29,6 @@ fn a_trained_model_is_read_by_core_and_equals_candles_forward() {
         args.extend(extra.iter().copied());
         let report = trainer(&args).unwrap();
         assert!(report.contains("epoch 2:"), "{report}");
-        if kind == "dcbf" && extra.is_empty() {
-            paper = Some(out.clone());
-        }
         for f in [
             "model.json",
             "model.safetensors",
@@ -109,6 +106,9 @@ fn a_trained_model_is_read_by_core_and_equals_candles_forward() {
             worst <= 1e-5,
             "{kind}: candle and dcbf-core differ by {worst:e}"
         );
+        if kind == "dcbf" && extra.is_empty() {
+            paper = Some(out);
+        }
     }
     // Warm-starting from a model that reads another observation is refused by name.
     let paper = paper.expect("the paper's dCBF model was trained");

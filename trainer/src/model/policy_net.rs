@@ -353,6 +353,7 @@ mod tests {
         save_model(&varmap, &config, &dir).unwrap();
         let json = std::fs::read(dir.join("model.json")).unwrap();
         let st = std::fs::read(dir.join("model.safetensors")).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
         let mut policy = Policy::from_bytes(&json, &st).unwrap();
         // The seeding scheme is the core's: an F32 net is bit-identical to Policy::random.
         if dtype == DType::F32 {
@@ -433,6 +434,7 @@ mod tests {
         let path = dir.join("model.safetensors");
         candle_core::safetensors::save(&tensors, &path).unwrap();
         let st = std::fs::read(&path).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
         let err = Policy::from_bytes(config.to_json().as_bytes(), &st).unwrap_err();
         let last = config.layers.len() - 2;
         assert_eq!(
