@@ -80,6 +80,10 @@ pub struct DaggerArgs {
     /// --lr-gains`; default: the --init model's, as its model.json records it).
     #[arg(long = "lr-gains")]
     pub lr_gains: Option<f64>,
+    /// The dCBF's QP in the roll-outs, the evaluation and each round's training: the paper's
+    /// (off) or with the backup manoeuvres' feasibility rows (on).
+    #[arg(long, value_enum, default_value = "off")]
+    pub feasibility: FeasibilityArg,
     /// Start over in an `--out` folder that holds other data (a run's own folder resumes).
     #[arg(long)]
     pub force: bool,
@@ -138,6 +142,7 @@ fn mix(a: u64, b: u64) -> u64 {
 /// metrics and, every `every` periods, the state, controls, time and vehicle it visited.
 fn roll_out(
     cs: &CaseStudy,
+    qp: &Safety,
     controller: Controller,
     policy: Option<&Policy>,
     scenarios: &[Scenario],
@@ -152,10 +157,7 @@ fn roll_out(
         },
         method: Method::Dopri5(Dopri5Options::default()),
         controller,
-        safety: Safety {
-            barrier: BarrierMode::Disk,
-            feasibility: None,
-        },
+        safety: qp.clone(),
     };
     scenarios
         .par_iter()
@@ -277,6 +279,11 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.validation == 0 {
         bail!("--validation must be at least 1");
     }
+    if let Some(lr) = args.lr_gains {
+        if !(lr.is_finite() && lr > 0.0) {
+            bail!("--lr-gains must be a positive number, got {lr}");
+        }
+    }
     let base = load(&args.data).with_context(|| format!("--data {}", args.data.display()))?;
     if base.manifest.files.len() < 2 {
         bail!(
@@ -308,6 +315,14 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some(lr) = lr_gains {
         settings.push_str(&format!(" lr-gains {lr}"));
     }
+    if args.feasibility == FeasibilityArg::On {
+        settings.push_str(" feasibility on");
+    }
+    let qp = crate::SafetyArgs {
+        barrier: crate::BarrierArg::Disk,
+        feasibility: args.feasibility,
+    }
+    .safety();
     let history_path = args.out.join("history.json");
     let mut history: History = match std::fs::read(&history_path) {
         Ok(b) => {
@@ -346,6 +361,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let validation: Vec<Scenario> = drawn.into_iter().map(|(s, _)| s).collect();
     let nmpc: Vec<EpisodeMetrics> = roll_out(
         &cs,
+        &qp,
         Controller::Nmpc(NmpcConfig::default()),
         None,
         &validation,
@@ -379,11 +395,18 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             .collect()
     };
     let evaluate = |p: &Policy| -> anyhow::Result<(Figures, Vec<FamilyConser>)> {
-        let r: Vec<EpisodeMetrics> =
-            roll_out(&cs, controller.clone(), Some(p), &validation, args.noise, 0)?
-                .into_iter()
-                .map(|r| r.0)
-                .collect();
+        let r: Vec<EpisodeMetrics> = roll_out(
+            &cs,
+            &qp,
+            controller.clone(),
+            Some(p),
+            &validation,
+            args.noise,
+            0,
+        )?
+        .into_iter()
+        .map(|r| r.0)
+        .collect();
         Ok((figures(&r), per_family(&r)))
     };
     let save = |h: &History| -> anyhow::Result<()> {
@@ -419,6 +442,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             .collect();
         let visited: Vec<Start> = roll_out(
             &cs,
+            &qp,
             controller.clone(),
             Some(&policy),
             &starts,
@@ -469,7 +493,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             dir.join("model"),
             args.epochs,
             seed,
-            FeasibilityArg::Off,
+            args.feasibility,
             true,
         );
         let train = TrainArgs {

@@ -84,7 +84,12 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
         fs::read(a.join("round-1/model/model.safetensors")).unwrap(),
         fs::read(b.join("round-1/model/model.safetensors")).unwrap()
     );
-    for (flag, value) in [("--rounds", "0"), ("--noise", "2"), ("--label-every", "0")] {
+    for (flag, value) in [
+        ("--rounds", "0"),
+        ("--noise", "2"),
+        ("--label-every", "0"),
+        ("--lr-gains", "0"),
+    ] {
         let c = root.join("c");
         let e = trainer(&[
             "dagger",
@@ -101,6 +106,52 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
         .to_string();
         assert!(e.contains(&flag[2..]), "{flag}: {e}");
     }
-    let _ = fs::remove_dir_all(&root);
-    let _ = fs::remove_dir_all(&data);
+    // With the feasibility rows: the guarantee's QP in the roll-outs, the evaluation and the
+    // retraining. The same init model evaluates differently, every evaluated episode keeps
+    // b ≥ −1e-3, and a folder of a run without them is not resumed with them.
+    let with = |out: &str| {
+        trainer(&[
+            "dagger",
+            "--data",
+            d,
+            "--init",
+            m,
+            "--out",
+            out,
+            "--rounds",
+            "1",
+            "--count",
+            "2",
+            "--label-every",
+            "12",
+            "--epochs",
+            "1",
+            "--batch",
+            "4",
+            "--seq",
+            "5",
+            "--validation",
+            "2",
+            "--seed",
+            "5",
+            "--feasibility",
+            "on",
+        ])
+    };
+    let f = root.join("f");
+    with(f.to_str().unwrap()).unwrap();
+    let hf: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(f.join("history.json")).unwrap()).unwrap();
+    assert!(
+        hf["settings"].as_str().unwrap().ends_with("feasibility on"),
+        "{hf}"
+    );
+    let rf = hf["rounds"].as_array().unwrap();
+    assert_ne!(rf[0]["conser"], rounds[0]["conser"], "{hf}");
+    assert!(
+        rf.iter().all(|r| r["safety"].as_f64().unwrap() >= -1e-3),
+        "{hf}"
+    );
+    let e = with(a.to_str().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("other settings"), "{e}");
 }

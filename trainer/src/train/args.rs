@@ -99,7 +99,7 @@ pub struct TrainArgs {
     pub lr: f64,
     /// RMSprop learning rate of the class-K gains (dCBF only; default: --lr). RMSprop moves
     /// a parameter by about its learning rate per step whatever its gradient's size, so at
-    /// 1e-3 the gains (about 2) move by at most a few units over a run.
+    /// 1e-3 the gains move slowly (from 2 to 2.2–2.6 in the runs the README reports).
     #[arg(long = "lr-gains")]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_gains: Option<f64>,
