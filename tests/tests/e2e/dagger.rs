@@ -13,8 +13,8 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
     let model = root.join("model");
     let (d, m) = (data.to_str().unwrap(), model.to_str().unwrap());
     trainer(&train_args(d, "dcbf", m, "1")).unwrap();
-    let run = |out: &str| {
-        trainer(&[
+    let run_with = |out: &str, extra: &[&str]| {
+        let mut a = vec![
             "dagger",
             "--data",
             d,
@@ -38,8 +38,11 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
             "2",
             "--seed",
             "5",
-        ])
+        ];
+        a.extend_from_slice(extra);
+        trainer(&a)
     };
+    let run = |out: &str| run_with(out, &[]);
     let a = root.join("a");
     let report = run(a.to_str().unwrap()).unwrap();
     assert!(report.contains("| 1 |"), "{report}");
@@ -109,35 +112,7 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
     // With the feasibility rows: the guarantee's QP in the roll-outs, the evaluation and the
     // retraining. The same init model evaluates differently, every evaluated episode keeps
     // b ≥ −1e-3, and a folder of a run without them is not resumed with them.
-    let with = |out: &str| {
-        trainer(&[
-            "dagger",
-            "--data",
-            d,
-            "--init",
-            m,
-            "--out",
-            out,
-            "--rounds",
-            "1",
-            "--count",
-            "2",
-            "--label-every",
-            "12",
-            "--epochs",
-            "1",
-            "--batch",
-            "4",
-            "--seq",
-            "5",
-            "--validation",
-            "2",
-            "--seed",
-            "5",
-            "--feasibility",
-            "on",
-        ])
-    };
+    let with = |out: &str| run_with(out, &["--feasibility", "on"]);
     let f = root.join("f");
     with(f.to_str().unwrap()).unwrap();
     let hf: serde_json::Value =
