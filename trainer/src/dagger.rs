@@ -279,11 +279,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if args.validation == 0 {
         bail!("--validation must be at least 1");
     }
-    if let Some(lr) = args.lr_gains {
-        if !(lr.is_finite() && lr > 0.0) {
-            bail!("--lr-gains must be a positive number, got {lr}");
-        }
-    }
+    crate::train::check_lr_gains(args.lr_gains)?;
     let base = load(&args.data).with_context(|| format!("--data {}", args.data.display()))?;
     if base.manifest.files.len() < 2 {
         bail!(

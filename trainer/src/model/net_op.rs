@@ -25,6 +25,8 @@ use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, CustomOp2, Device, Layout, Result, Shape, Storage, Tensor};
 use dcbf_core::policy::Activation;
 
+use super::barrier_op::read_2d;
+
 fn err(msg: impl std::fmt::Display) -> candle_core::Error {
     candle_core::Error::Msg(format!("network op: {msg}"))
 }
@@ -47,19 +49,16 @@ fn f64s(s: &CpuStorage) -> Result<&[f64]> {
     }
 }
 
-/// A tensor's values as a row-major (rows, cols) vector, whatever its layout.
+/// An f64 tensor's values as a row-major (rows, cols) vector, whatever its layout.
 fn values_2d(t: &Tensor) -> Result<(usize, usize, Vec<f64>)> {
-    let (rows, cols) = t.dims2()?;
-    let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(CpuStorage::F64(v)) = &*storage else {
+    if t.dtype() != candle_core::DType::F64 {
         return Err(not_f64(t.dtype()));
-    };
-    let (st, off) = (layout.stride(), layout.start_offset());
-    let mut out = Vec::with_capacity(rows * cols);
-    for r in 0..rows {
-        out.extend((0..cols).map(|c| v[off + r * st[0] + c * st[1]]));
     }
-    Ok((rows, cols, out))
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(s) = &*storage else {
+        return Err(err("runs on the CPU"));
+    };
+    read_2d(s, layout, "network op")
 }
 
 /// `aᵀ · g` for row-major `a` (b, n_in) and `g` (b, n_out): one use's weight gradient, (n_in,
@@ -379,7 +378,6 @@ fn add_grad(grads: &mut GradStore, var: &Tensor, g: Tensor) -> Result<()> {
 /// What a use's backward needs from its forward: per hidden layer its pre-activation and
 /// activation, (B, width).
 struct Saved {
-    batch: usize,
     pre: Vec<Vec<f64>>,
     act: Vec<CpuStorage>,
 }
@@ -449,7 +447,7 @@ impl CustomOp2 for NetUse {
         *self
             .saved
             .lock()
-            .map_err(|_| err("a forward pass panicked"))? = Some(Saved { batch: b, pre, act });
+            .map_err(|_| err("a forward pass panicked"))? = Some(Saved { pre, act });
         Ok((CpuStorage::F64(out), Shape::from((b, n_out))))
     }
 
@@ -461,13 +459,13 @@ impl CustomOp2 for NetUse {
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let l = &*self.layers;
-        let Saved { batch: b, pre, act } = self
+        let Saved { pre, act } = self
             .saved
             .lock()
             .map_err(|_| err("a forward pass panicked"))?
             .take()
             .ok_or_else(|| err("this evaluation's backward already ran, or its forward did not"))?;
-        let (_, n_out, g_out) = values_2d(grad_res)?;
+        let (b, n_out, g_out) = values_2d(grad_res)?;
         let n_dense = l.dense.len();
         let n_y = l.dense[n_dense - 1].n_out;
         let mut sums = self

@@ -166,11 +166,7 @@ pub(super) fn check_args(args: &TrainArgs) -> anyhow::Result<()> {
     if !(args.lr.is_finite() && args.lr > 0.0) {
         bail!("--lr must be a positive number, got {}", args.lr);
     }
-    if let Some(lr) = args.lr_gains {
-        if !(lr.is_finite() && lr > 0.0) {
-            bail!("--lr-gains must be a positive number, got {lr}");
-        }
-    }
+    check_lr_gains(args.lr_gains)?;
     if !(args.noise.is_finite() && (0.0..=1.0).contains(&args.noise)) {
         bail!("--noise-max must be in [0, 1], got {}", args.noise);
     }
@@ -178,6 +174,16 @@ pub(super) fn check_args(args: &TrainArgs) -> anyhow::Result<()> {
         bail!("--val-episodes must be at least 1 (the best checkpoint is chosen on it)");
     }
     Ok(())
+}
+
+/// `--lr-gains`, when given, is a positive number (`train`'s and `dagger`'s flag).
+pub(crate) fn check_lr_gains(lr: Option<f64>) -> anyhow::Result<()> {
+    match lr {
+        Some(lr) if !(lr.is_finite() && lr > 0.0) => {
+            bail!("--lr-gains must be a positive number, got {lr}")
+        }
+        _ => Ok(()),
+    }
 }
 
 pub(super) fn solver_of(args: &TrainArgs) -> Solver {

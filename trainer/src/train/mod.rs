@@ -43,6 +43,7 @@ mod checkpoint;
 mod data;
 mod step;
 
+pub(crate) use args::check_lr_gains;
 use args::{check_args, solver_of};
 pub use args::{ModelArg, ObservationArg, ThetaArg, TrainArgs, TrainSolver};
 use checkpoint::{load_init, load_into, read_checkpoint, write_best, write_checkpoint};
