@@ -2,6 +2,7 @@
 //! BarrierNet layer as a custom op whose forward and backward call `dcbf-core`.
 
 pub mod barrier_op;
+mod fma_product;
 pub mod net_op;
 pub mod ode;
 pub mod optim;

@@ -26,6 +26,7 @@ use candle_core::{CpuStorage, CustomOp2, Device, Layout, Result, Shape, Storage,
 use dcbf_core::policy::Activation;
 
 use super::barrier_op::read_2d;
+use super::fma_product::{gemm_main_path, product, Store, Strided};
 
 fn err(msg: impl std::fmt::Display) -> candle_core::Error {
     candle_core::Error::Msg(format!("network op: {msg}"))
@@ -61,21 +62,69 @@ fn values_2d(t: &Tensor) -> Result<(usize, usize, Vec<f64>)> {
     read_2d(s, layout, "network op")
 }
 
-/// `aᵀ · g` for row-major `a` (b, n_in) and `g` (b, n_out): one use's weight gradient, (n_in,
-/// n_out), by the call candle's matmul backward makes (`lhs.t().matmul(grad)`).
-fn weight_grad(
+/// `out (m, n) ⊕= A (m, k) · B (k, n)` by the FMA kernel when candle's matmul of the same
+/// product, its left operand's column stride `lhs_cs` and right operand's row stride `rhs_rs`
+/// as candle sees them, would round exactly as the kernel does; `false` (and `out` untouched)
+/// when the caller must use candle's matmul.
+#[allow(clippy::too_many_arguments)]
+fn try_product(
+    (m, n, k): (usize, usize, usize),
+    (lhs_cs, rhs_rs): (usize, usize),
+    a: Strided<'_>,
+    b: &[f64],
+    b_rs: usize,
+    out: &mut [f64],
+    store: Store<'_>,
+) -> Result<bool> {
+    if !gemm_main_path((m, n, k), lhs_cs, rhs_rs) {
+        return Ok(false);
+    }
+    Ok(product((m, n, k), a, b, b_rs, out, store)
+        .map_err(err)?
+        .is_some())
+}
+
+/// Row-major (rows, `cols`) values as the left operand.
+fn rows(data: &[f64], cols: usize) -> Strided<'_> {
+    Strided {
+        data,
+        offset: 0,
+        rs: cols,
+        cs: 1,
+    }
+}
+
+/// `acc += aᵀ · g` for `a` (b, n_in) as `a_layout` lays it out and row-major `g` (b, n_out):
+/// one use's weight gradient, (n_in, n_out), by the call candle's matmul backward makes
+/// (`lhs.t().matmul(grad)`), added into the sum.
+fn add_weight_grad(
+    acc: &mut [f64],
     a: &CpuStorage,
     a_layout: &Layout,
-    g: &CpuStorage,
+    g: &[f64],
     (b, n_in, n_out): (usize, usize, usize),
-) -> Result<Vec<f64>> {
+) -> Result<()> {
     let a_t = a_layout.transpose(0, 1)?;
-    into_f64(a.matmul(
-        g,
+    let st = a_layout.stride();
+    let lhs = Strided {
+        data: f64s(a)?,
+        offset: a_layout.start_offset(),
+        rs: st[1],
+        cs: st[0],
+    };
+    let shape = (n_in, n_out, b);
+    if try_product(shape, (st[0], n_out), lhs, g, n_out, acc, Store::Accumulate)? {
+        return Ok(());
+    }
+    let g = CpuStorage::F64(g.to_vec());
+    let w = into_f64(a.matmul(
+        &g,
         (1, n_in, n_out, b),
         &a_t,
         &Layout::contiguous((b, n_out)),
-    )?)
+    )?)?;
+    add_into(acc, &w);
+    Ok(())
 }
 
 /// `acc += Σ_rows g`, the rows summed first, from zero, as candle's broadcast backward does.
@@ -90,15 +139,24 @@ fn add_bias_grad(acc: &mut [f64], g: &[f64]) {
     add_into(acc, &sum);
 }
 
+/// Row-major (rows, cols) values transposed to (cols, rows).
+fn transposed(v: &[f64], rows: usize, cols: usize) -> Vec<f64> {
+    (0..cols)
+        .flat_map(|c| (0..rows).map(move |r| v[r * cols + c]))
+        .collect()
+}
+
 fn add_into(acc: &mut [f64], g: &[f64]) {
     for (a, v) in acc.iter_mut().zip(g) {
         *a += v;
     }
 }
 
-/// A dense layer after the first: its weight (out, in) as the variable holds it, and its bias.
+/// A dense layer after the first: its weight (out, in) as the variable holds it, the same
+/// transposed (in, out) for the forward product, and its bias.
 struct Dense {
     weight: CpuStorage,
+    weight_t: Vec<f64>,
     bias: Vec<f64>,
     n_in: usize,
     n_out: usize,
@@ -112,6 +170,7 @@ impl Dense {
             None => vec![0.0; n_out],
         };
         Ok(Self {
+            weight_t: transposed(&w, n_out, n_in),
             weight: CpuStorage::F64(w),
             bias,
             n_in,
@@ -121,6 +180,20 @@ impl Dense {
 
     /// `x · Wᵀ + bias` for row-major `x` (b, n_in), as `candle_nn::Linear` computes it.
     fn forward(&self, x: &CpuStorage, b: usize) -> Result<Vec<f64>> {
+        let mut y = vec![0.0; b * self.n_out];
+        let (shape, x_rows) = ((b, self.n_out, self.n_in), rows(f64s(x)?, self.n_in));
+        let bias = Store::AddRow(&self.bias);
+        if try_product(
+            shape,
+            (1, 1),
+            x_rows,
+            &self.weight_t,
+            self.n_out,
+            &mut y,
+            bias,
+        )? {
+            return Ok(y);
+        }
         let w_t = Layout::contiguous((self.n_out, self.n_in)).transpose(0, 1)?;
         let x_layout = Layout::contiguous((b, self.n_in));
         let mut y =
@@ -134,7 +207,22 @@ impl Dense {
     }
 
     /// The input's gradient for the output's gradient `g` (b, n_out): `g · W`.
-    fn input_grad(&self, g: &CpuStorage, b: usize) -> Result<Vec<f64>> {
+    fn input_grad(&self, g: &[f64], b: usize) -> Result<Vec<f64>> {
+        let mut gx = vec![0.0; b * self.n_in];
+        let (shape, g_rows) = ((b, self.n_in, self.n_out), rows(g, self.n_out));
+        let w = f64s(&self.weight)?;
+        if try_product(
+            shape,
+            (1, self.n_in),
+            g_rows,
+            w,
+            self.n_in,
+            &mut gx,
+            Store::Write,
+        )? {
+            return Ok(gx);
+        }
+        let g = CpuStorage::F64(g.to_vec());
         let g_layout = Layout::contiguous((b, self.n_out));
         let w = Layout::contiguous((self.n_out, self.n_in));
         into_f64(g.matmul(&self.weight, (1, b, self.n_in, self.n_out), &g_layout, &w)?)
@@ -150,12 +238,8 @@ impl Dense {
         (w_sum, b_sum): &mut (Vec<f64>, Vec<f64>),
     ) -> Result<Vec<f64>> {
         add_bias_grad(b_sum, &g);
-        let g = CpuStorage::F64(g);
         let x_layout = Layout::contiguous((b, self.n_in));
-        add_into(
-            w_sum,
-            &weight_grad(x, &x_layout, &g, (b, self.n_in, self.n_out))?,
-        );
+        add_weight_grad(w_sum, x, &x_layout, &g, (b, self.n_in, self.n_out))?;
         self.input_grad(&g, b)
     }
 }
@@ -165,6 +249,8 @@ struct Layers {
     activation: Activation,
     /// The first layer's weight (hidden₀, inputs), of which the op reads the state columns.
     first: CpuStorage,
+    /// Its state columns transposed, (state inputs, hidden₀), for the forward product.
+    rest_t: Vec<f64>,
     n_inputs: usize,
     n_prefix: usize,
     n_rest: usize,
@@ -262,11 +348,17 @@ impl NetTape {
                 dense.len()
             )));
         }
+        let n_prefix = n_inputs - n_rest;
+        let rest_t = (0..n_rest)
+            .flat_map(|c| (0..n_hidden0).map(move |o| (o, c)))
+            .map(|(o, c)| w0[o * n_inputs + n_prefix + c])
+            .collect();
         let layers = Layers {
             activation,
+            rest_t,
             first: CpuStorage::F64(w0),
             n_inputs,
-            n_prefix: n_inputs - n_rest,
+            n_prefix,
             n_rest,
             n_hidden0,
             dense: dense
@@ -412,8 +504,27 @@ impl CustomOp2 for NetUse {
         }
         let prefix = f64s(s1)?;
         // `prefix + rest · W₀[:, R..]ᵀ`.
-        let rest_t = l.rest_columns()?.transpose(0, 1)?;
-        let mut pre0 = into_f64(s2.matmul(&l.first, (1, b, h0, r), l2, &rest_t)?)?;
+        let (st, off) = (l2.stride(), l2.start_offset());
+        let rest = Strided {
+            data: f64s(s2)?,
+            offset: off,
+            rs: st[0],
+            cs: st[1],
+        };
+        let mut pre0 = vec![0.0; b * h0];
+        let shape = (b, h0, r);
+        if !try_product(
+            shape,
+            (st[1], 1),
+            rest,
+            &l.rest_t,
+            h0,
+            &mut pre0,
+            Store::Write,
+        )? {
+            let rest_t = l.rest_columns()?.transpose(0, 1)?;
+            pre0 = into_f64(s2.matmul(&l.first, (1, b, h0, r), l2, &rest_t)?)?;
+        }
         let (st, off) = (l1.stride(), l1.start_offset());
         for i in 0..b {
             for j in 0..h0 {
@@ -499,24 +610,34 @@ impl CustomOp2 for NetUse {
         }
         // `g` is the first layer's pre-activation gradient: the prefix's, and through the
         // state columns of W₀ the state inputs'.
-        let g = CpuStorage::F64(g);
-        let g_layout = Layout::contiguous((b, l.n_hidden0));
-        let rest_cols = l.rest_columns()?;
-        let grad_rest = into_f64(g.matmul(
-            &l.first,
-            (1, b, l.n_rest, l.n_hidden0),
-            &g_layout,
-            &rest_cols,
-        )?)?;
+        let mut grad_rest = vec![0.0; b * l.n_rest];
+        let shape = (b, l.n_rest, l.n_hidden0);
+        let w0 = &f64s(&l.first)?[l.n_prefix..];
+        let g_rows = rows(&g, l.n_hidden0);
+        let strides = (1, l.n_inputs);
+        if !try_product(
+            shape,
+            strides,
+            g_rows,
+            w0,
+            l.n_inputs,
+            &mut grad_rest,
+            Store::Write,
+        )? {
+            let g = CpuStorage::F64(g.clone());
+            let g_layout = Layout::contiguous((b, l.n_hidden0));
+            let cols = l.rest_columns()?;
+            grad_rest =
+                into_f64(g.matmul(&l.first, (1, b, l.n_rest, l.n_hidden0), &g_layout, &cols)?)?;
+        }
         {
             let (rest_storage, rest_layout) = rest.storage_and_layout();
             let Storage::Cpu(rest_storage) = &*rest_storage else {
                 return Err(err("runs on the CPU"));
             };
-            let w = weight_grad(rest_storage, rest_layout, &g, (b, l.n_rest, l.n_hidden0))?;
-            add_into(&mut sums.rest, &w);
+            let shape = (b, l.n_rest, l.n_hidden0);
+            add_weight_grad(&mut sums.rest, rest_storage, rest_layout, &g, shape)?;
         }
-        let g = into_f64(g)?;
         Ok((
             Some(Tensor::from_vec(g, (b, l.n_hidden0), &Device::Cpu)?),
             Some(Tensor::from_vec(grad_rest, (b, l.n_rest), &Device::Cpu)?),
@@ -557,18 +678,18 @@ mod tests {
         Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
     }
 
-    /// A loss over two periods of four chained evaluations each (the state inputs of each
-    /// evaluation move with the previous one's outputs, as RK4's stages do), through the graph
-    /// (`tape` None) or through a tape. Returns the loss and every variable's gradient.
+    /// A loss over two periods of four chained evaluations each of a batch of `b` (the state
+    /// inputs of each evaluation move with the previous one's outputs, as RK4's stages do),
+    /// through the graph (`tape` None) or through a tape. Returns the loss and every
+    /// variable's gradient.
     fn loss_and_grads(
         net: &PolicyNet,
         varmap: &VarMap,
         tape: Option<&NetTape>,
-        seed: u64,
+        (seed, b): (u64, usize),
     ) -> (f64, Vec<(String, Vec<f64>)>) {
         let mut rng = SplitMix64::new(seed);
         let n_rest = net.input_dim() - 100;
-        let b = 7;
         let mut total: Option<Tensor> = None;
         for _period in 0..2 {
             let lidar = random(b, 100, 2.0, 30.0, &mut rng);
@@ -622,17 +743,26 @@ mod tests {
         (loss.to_scalar::<f64>().unwrap(), grads)
     }
 
+    /// Through candle's matmul (batch 7: most products too small for the FMA kernel) and
+    /// through the FMA kernel (batch 20, a training batch: every product of the hidden layers),
+    /// the tape is the graph bit for bit.
     #[test]
     fn the_taped_network_is_the_graph_to_the_last_bit() {
-        for activation in [Activation::Relu, Activation::Tanh] {
+        for (activation, b) in [(Activation::Relu, 7), (Activation::Tanh, 7)]
+            .into_iter()
+            .chain([(Activation::Relu, 20), (Activation::Tanh, 20)])
+        {
             for head in [true, false] {
                 for observation in [Observation::Paper, Observation::Lane] {
                     let c = config(activation, head, observation);
                     let (varmap, net) = seeded_policy(&c, DType::F64, 5).unwrap();
-                    let (loss, grads) = loss_and_grads(&net, &varmap, None, 9);
+                    let (loss, grads) = loss_and_grads(&net, &varmap, None, (9, b));
                     let tape = net.tape().unwrap();
-                    let (loss_t, grads_t) = loss_and_grads(&net, &varmap, Some(&tape), 9);
-                    let what = format!("{activation:?}, head {head}, {}", observation.name());
+                    let (loss_t, grads_t) = loss_and_grads(&net, &varmap, Some(&tape), (9, b));
+                    let what = format!(
+                        "{activation:?}, batch {b}, head {head}, {}",
+                        observation.name()
+                    );
                     assert_eq!(loss.to_bits(), loss_t.to_bits(), "{what}: loss");
                     assert_eq!(grads.len(), grads_t.len());
                     for ((name, g), (_, gt)) in grads.iter().zip(&grads_t) {
