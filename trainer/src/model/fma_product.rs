@@ -108,35 +108,26 @@ fn product_on(
     {
         // The lanes' width and the tile's shape do not change a sum: each lane is one
         // element's chain. AVX-512's 32 registers hold 5 × 4 accumulators, AVX2's 16 hold 4 × 3.
+        let product = x86::Product {
+            n,
+            k,
+            rows: m,
+            a,
+            b,
+            b_rs,
+            out,
+            store,
+        };
         if let Some(simd) = pulp::x86::V4::try_new().filter(|_| isa == Isa::Best) {
-            let kernel = x86::Product::<5, 4> {
-                n,
-                k,
-                rows: m,
-                a,
-                b,
-                b_rs,
-                out,
-                store,
-            };
-            pulp::Simd::vectorize(simd, kernel);
+            pulp::Simd::vectorize(simd, x86::Tiles::<5, 4>(product));
             return Ok(Some(()));
         }
         if let Some(simd) = pulp::x86::V3::try_new() {
-            let kernel = x86::Product::<4, 3> {
-                n,
-                k,
-                rows: m,
-                a,
-                b,
-                b_rs,
-                out,
-                store,
-            };
-            pulp::Simd::vectorize(simd, kernel);
+            pulp::Simd::vectorize(simd, x86::Tiles::<4, 3>(product));
             return Ok(Some(()));
         }
     }
+    #[cfg(not(target_arch = "x86_64"))]
     let _ = (isa, a, b, out, store);
     Ok(None)
 }
@@ -147,9 +138,9 @@ mod x86 {
 
     use super::{Store, Strided};
 
-    /// One product for the AVX2 + FMA or AVX-512 kernel, in tiles of `R` rows by up to `V`
-    /// vectors of columns. `a` is read in place: a tile's rows are `R` streams along `k`.
-    pub(super) struct Product<'a, const R: usize, const V: usize> {
+    /// One product for the AVX2 + FMA or AVX-512 kernel. `a` is read in place: a tile's rows
+    /// are as many streams along `k`.
+    pub(super) struct Product<'a> {
         pub n: usize,
         pub k: usize,
         pub rows: usize,
@@ -160,7 +151,10 @@ mod x86 {
         pub store: Store<'a>,
     }
 
-    impl<const R: usize, const V: usize> WithSimd for Product<'_, R, V> {
+    /// A product in tiles of `R` rows by up to `V` vectors of columns.
+    pub(super) struct Tiles<'a, const R: usize, const V: usize>(pub Product<'a>);
+
+    impl<const R: usize, const V: usize> WithSimd for Tiles<'_, R, V> {
         type Output = ();
 
         #[inline(always)]
@@ -168,7 +162,7 @@ mod x86 {
             // Column tiles outside, row blocks inside: a tile's panel of `b` stays close
             // while every row block reads it. `R·V` accumulators, `V` loads and a broadcast
             // fill the registers.
-            let (n, lanes) = (self.n, lanes::<S>());
+            let (n, lanes) = (self.0.n, lanes::<S>());
             let mut j = 0;
             while j + V * lanes <= n {
                 self.columns::<S, V, true>(simd, j, V * lanes);
@@ -187,7 +181,7 @@ mod x86 {
         }
     }
 
-    impl<const R: usize, const VMAX: usize> Product<'_, R, VMAX> {
+    impl<const R: usize, const VMAX: usize> Tiles<'_, R, VMAX> {
         /// Columns `j..j + width` (`width` = `V` vectors when `FULL`, fewer otherwise) of
         /// every row.
         #[inline(always)]
@@ -197,13 +191,13 @@ mod x86 {
             j: usize,
             width: usize,
         ) {
-            let (k, n, lanes) = (self.k, self.n, lanes::<S>());
-            for first in (0..self.rows).step_by(R) {
-                let a = (self.a, first, self.rows);
-                let acc = tile::<S, R, V, FULL>(simd, a, &self.b[j..], self.b_rs, k, width);
-                for (r, sums) in acc.iter().enumerate().take(self.rows - first) {
-                    let dst = &mut self.out[(first + r) * n + j..][..width];
-                    let value = |v: usize, sum: S::f64s, dst: &[f64]| match self.store {
+            let (k, n, lanes) = (self.0.k, self.0.n, lanes::<S>());
+            for first in (0..self.0.rows).step_by(R) {
+                let a = (self.0.a, first, self.0.rows);
+                let acc = tile::<S, R, V, FULL>(simd, a, &self.0.b[j..], self.0.b_rs, k, width);
+                for (r, sums) in acc.iter().enumerate().take(self.0.rows - first) {
+                    let dst = &mut self.0.out[(first + r) * n + j..][..width];
+                    let value = |v: usize, sum: S::f64s, dst: &[f64]| match self.0.store {
                         Store::Write => sum,
                         Store::AddRow(bias) => {
                             simd.add_f64s(sum, load::<S, FULL>(simd, &bias[j..], v, width))
