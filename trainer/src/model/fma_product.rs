@@ -51,31 +51,20 @@ pub(crate) fn gemm_main_path(
     m >= 2 && n >= 2 && (3..=512).contains(&k) && !horizontal
 }
 
-/// `C (m, n) = A (m, k) · B (k, n)` into the row-major `out` as `store` says, each element one
-/// FMA chain over `k` from zero; `b` is row-major with row stride `b_rs`, its `n` columns
-/// contiguous. `None` (and `out` untouched) where this CPU has no FMA; the caller then uses
-/// candle's matmul. Operands too short for the shape are an error.
-pub(crate) fn product(
-    shape: (usize, usize, usize),
-    a: Strided<'_>,
-    b: &[f64],
-    b_rs: usize,
-    out: &mut [f64],
-    store: Store<'_>,
-) -> Result<Option<()>, String> {
-    product_on(Isa::Best, shape, a, b, b_rs, out, store)
-}
-
-/// The instructions [`product_on`] may use: the best the CPU has, or AVX2 + FMA even where
-/// it has AVX-512 (so that the tests check both kernels).
+/// The instructions [`product`] may use: the best the CPU has, or AVX2 + FMA even where it
+/// has AVX-512 (so that the tests check both kernels).
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum Isa {
+pub(crate) enum Isa {
     Best,
     #[cfg_attr(not(test), allow(dead_code))]
     Avx2,
 }
 
-fn product_on(
+/// `C (m, n) = A (m, k) · B (k, n)` into the row-major `out` as `store` says, each element one
+/// FMA chain over `k` from zero, with the instructions `isa` allows; `b` is row-major with row
+/// stride `b_rs`, its `n` columns contiguous. `None` (and `out` untouched) where this CPU has
+/// no FMA; the caller then uses candle's matmul. Operands too short for the shape are an error.
+pub(crate) fn product(
     isa: Isa,
     (m, n, k): (usize, usize, usize),
     a: Strided<'_>,
@@ -346,7 +335,7 @@ mod tests {
                         let bias = random(n, &mut rng);
                         let mut out = vec![f64::NAN; m * n];
                         let done =
-                            product_on(isa, (m, n, k), a, &wt, n, &mut out, Store::Write).unwrap();
+                            product(isa, (m, n, k), a, &wt, n, &mut out, Store::Write).unwrap();
                         if done.is_none() {
                             return; // no FMA here: nothing to compare
                         }
@@ -355,8 +344,7 @@ mod tests {
                             bits(&want),
                             "{isa:?}: x·wᵀ ({m}, {k}) · ({k}, {n})"
                         );
-                        product_on(isa, (m, n, k), a, &wt, n, &mut out, Store::AddRow(&bias))
-                            .unwrap();
+                        product(isa, (m, n, k), a, &wt, n, &mut out, Store::AddRow(&bias)).unwrap();
                         let with_bias: Vec<f64> = want
                             .chunks_exact(n)
                             .flat_map(|row| row.iter().zip(&bias).map(|(v, c)| v + c))
@@ -381,7 +369,7 @@ mod tests {
                             rs: 1,
                             cs: m,
                         };
-                        product_on(isa, (m, n, k), a, &g, n, &mut out, Store::Accumulate).unwrap();
+                        product(isa, (m, n, k), a, &g, n, &mut out, Store::Accumulate).unwrap();
                         let sum: Vec<f64> = start.iter().zip(&want).map(|(s, w)| s + w).collect();
                         assert_eq!(bits(&out), bits(&sum), "xᵀ·g ({m}, {k}) · ({k}, {n})");
                         accepted += 1;
@@ -395,7 +383,7 @@ mod tests {
                     let want = candle((m, n, k), &x, &Layout::contiguous((m, k)), &wide, &cols);
                     if gemm_main_path((m, n, k), 1, n + 3) {
                         let mut out = vec![0.0; m * n];
-                        product_on(isa, (m, n, k), a, &wide[2..], n + 3, &mut out, Store::Write)
+                        product(isa, (m, n, k), a, &wide[2..], n + 3, &mut out, Store::Write)
                             .unwrap();
                         assert_eq!(
                             bits(&out),
@@ -428,11 +416,20 @@ mod tests {
             cs: 1,
         };
         // (2, 3) · (3, 2) fits; (2, 4) · (4, 2) does not.
-        assert!(product((2, 2, 3), s, &b, 2, &mut out, Store::Write).is_ok());
-        let e = product((2, 2, 4), s, &b, 2, &mut out, Store::Write).unwrap_err();
+        assert!(product(Isa::Best, (2, 2, 3), s, &b, 2, &mut out, Store::Write).is_ok());
+        let e = product(Isa::Best, (2, 2, 4), s, &b, 2, &mut out, Store::Write).unwrap_err();
         assert!(e.contains("too short"), "{e}");
-        let e = product((2, 2, 3), s, &b, 2, &mut out, Store::AddRow(&[1.0])).unwrap_err();
+        let e = product(
+            Isa::Best,
+            (2, 2, 3),
+            s,
+            &b,
+            2,
+            &mut out,
+            Store::AddRow(&[1.0]),
+        )
+        .unwrap_err();
         assert!(e.contains("too short"), "{e}");
-        assert!(product((0, 2, 3), s, &b, 2, &mut out, Store::Write).is_err());
+        assert!(product(Isa::Best, (0, 2, 3), s, &b, 2, &mut out, Store::Write).is_err());
     }
 }

@@ -26,7 +26,7 @@ use candle_core::{CpuStorage, CustomOp2, Device, Layout, Result, Shape, Storage,
 use dcbf_core::policy::Activation;
 
 use super::barrier_op::read_2d;
-use super::fma_product::{gemm_main_path, product, Store, Strided};
+use super::fma_product::{gemm_main_path, product, Isa, Store, Strided};
 
 fn err(msg: impl std::fmt::Display) -> candle_core::Error {
     candle_core::Error::Msg(format!("network op: {msg}"))
@@ -79,7 +79,7 @@ fn try_product(
     if !gemm_main_path((m, n, k), lhs_cs, rhs_rs) {
         return Ok(false);
     }
-    Ok(product((m, n, k), a, b, b_rs, out, store)
+    Ok(product(Isa::Best, (m, n, k), a, b, b_rs, out, store)
         .map_err(err)?
         .is_some())
 }
