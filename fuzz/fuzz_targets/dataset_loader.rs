@@ -36,7 +36,8 @@ fn check_episode(bytes: &[u8], steps: usize, rays: usize) {
     assert!(ep.lidar.iter().all(|v| v.is_finite()), "non-finite lidar");
     let f64s = [&ep.state, &ep.obstacle, &ep.u, &ep.u_next, &ep.t];
     assert!(
-        f64s.iter().all(|a| a.iter().all(|v| v.is_finite())),
+        f64s.iter().all(|a| a.iter().all(|v| v.is_finite()))
+            && ep.u_start.iter().all(|v| v.is_finite()),
         "non-finite value"
     );
     let again = ep.to_safetensors(rays).expect("a loaded episode writes");
@@ -65,6 +66,10 @@ fn structured_episode(u: &mut Unstructured<'_>) -> Result<(Vec<u8>, usize, usize
         RawTensor::new("u", "F64", &[s, 2], f64s(u, steps * 2)?),
         RawTensor::new("u_next", "F64", &[s, 2], f64s(u, steps * 2)?),
     ];
+    // Files written before `u_start` existed hold the six tensors above.
+    if u.ratio(3u8, 4)? {
+        tensors.push(RawTensor::new("u_start", "F64", &[2], f64s(u, 2)?));
+    }
     for t in &mut tensors {
         let elem = if t.dtype == "F32" { 4 } else { 8 };
         mutate_tensor(u, t, elem)?;

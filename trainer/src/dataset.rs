@@ -9,7 +9,8 @@
 //! `DIR/episodes/NNNN.safetensors`, for `S` periods of `R` rays, row `k` taken at the start of
 //! period `k`: `lidar` f32 `[S, R]` (noise-free; noise is training-time augmentation), `state`
 //! f64 `[S, 4]` (`px, py, θ, v`), `obstacle` f64 `[S, 3]` (`x, y, v`), `u` f64 `[S, 2]` (the control
-//! applied over the period), `u_next` f64 `[S, 2]` (the next period's), `t` f64 `[S]`.
+//! applied over the period), `u_next` f64 `[S, 2]` (the next period's), `t` f64 `[S]`, `u_start`
+//! f64 `[2]` (the control before the first period's; absent from older files, read as `u[0]`).
 
 use anyhow::{bail, Context};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -37,6 +38,10 @@ pub struct EpisodeData {
     pub u_next: Vec<f64>,
     /// `[steps]`, s.
     pub t: Vec<f64>,
+    /// The control at the episode's start, before the expert's first period sets `u[0]`
+    /// (the start's `(δ, a)`: zero for the sampler's starts, the model's for DAgger's labels).
+    /// Files written before it existed read as `u[0]`.
+    pub u_start: [f64; 2],
 }
 
 /// The settings a dataset was generated with; a resumed run must match them exactly.
@@ -147,6 +152,7 @@ impl EpisodeData {
             ("t", Dtype::F64, vec![s], le_bytes_f64(&self.t)),
             ("u", Dtype::F64, vec![s, 2], le_bytes_f64(&self.u)),
             ("u_next", Dtype::F64, vec![s, 2], le_bytes_f64(&self.u_next)),
+            ("u_start", Dtype::F64, vec![2], le_bytes_f64(&self.u_start)),
         ];
         let views = blobs
             .iter()
@@ -201,17 +207,28 @@ impl EpisodeData {
         if let Some(i) = lidar.iter().position(|x| !x.is_finite()) {
             bail!("{what}: tensor 'lidar' has a non-finite value at {i}");
         }
-        let names = st.names().len();
-        if names != 6 {
-            bail!("{what}: holds {names} tensors, expected 6");
+        // `u_start` came later: a file without it holds the six others only.
+        let has_start = st.names().iter().any(|n| *n == "u_start");
+        let (names, expected) = (st.names().len(), 6 + usize::from(has_start));
+        if names != expected {
+            bail!("{what}: holds {names} tensors, expected {expected}");
         }
+        let u = f64s("u", &[steps, 2])?;
+        let u_start = if has_start {
+            let v = f64s("u_start", &[2])?;
+            [v[0], v[1]]
+        } else {
+            // (An episode of no periods has no first row: it started from rest.)
+            [0, 1].map(|j| u.get(j).copied().unwrap_or(0.0))
+        };
         Ok(Self {
             lidar,
             state: f64s("state", &[steps, 4])?,
             obstacle: f64s("obstacle", &[steps, 3])?,
-            u: f64s("u", &[steps, 2])?,
+            u,
             u_next: f64s("u_next", &[steps, 2])?,
             t: f64s("t", &[steps])?,
+            u_start,
         })
     }
 }
@@ -271,4 +288,49 @@ pub fn load(dir: &Path) -> anyhow::Result<Dataset> {
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     Ok(Dataset { manifest, episodes })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode() -> EpisodeData {
+        EpisodeData {
+            lidar: vec![30.0, 12.5, 29.0, 11.0, 28.0, 9.5],
+            state: (0..12).map(|i| i as f64 * 0.5).collect(),
+            obstacle: (0..9).map(|i| i as f64).collect(),
+            u: vec![-0.3, 4.0, -0.2, 3.5, -0.1, 3.0],
+            u_next: vec![-0.2, 3.5, -0.1, 3.0, 0.0, 2.0],
+            t: vec![0.0, 0.1, 0.2],
+            u_start: [0.05, -1.0],
+        }
+    }
+
+    #[test]
+    fn the_start_control_round_trips_and_older_files_read_as_the_first_row() {
+        let e = episode();
+        let bytes = e.to_safetensors(2).unwrap();
+        assert_eq!(EpisodeData::from_safetensors(&bytes, 3, 2, "f").unwrap(), e);
+        // A file of the six tensors before `u_start`: the episode starts from `u[0]`, as
+        // training read every file then.
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let old: Vec<(String, TensorView)> = st
+            .tensors()
+            .into_iter()
+            .filter(|(n, _)| n != "u_start")
+            .collect();
+        let old = safetensors::serialize(old, None).unwrap();
+        let read = EpisodeData::from_safetensors(&old, 3, 2, "f").unwrap();
+        assert_eq!(read.u_start, [-0.3, 4.0]);
+        assert_eq!(read.u, e.u);
+        // A malformed start control is named.
+        let bad = EpisodeData {
+            u_start: [f64::NAN, 0.0],
+            ..e
+        };
+        let err = EpisodeData::from_safetensors(&bad.to_safetensors(2).unwrap(), 3, 2, "f")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("'u_start' has a non-finite value"), "{err}");
+    }
 }

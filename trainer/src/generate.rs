@@ -149,7 +149,10 @@ pub(crate) fn episode(
 ) -> anyhow::Result<(EpisodeData, FileEntry, Option<FootprintCheck>, Vec<f64>)> {
     let mut sim = Simulation::new(cfg.clone(), scenario, ReferenceSpec::Zero)?;
     let rays = cfg.lidar.rays;
-    let mut data = EpisodeData::default();
+    let mut data = EpisodeData {
+        u_start: scenario.start.u,
+        ..EpisodeData::default()
+    };
     let clock = Instant::now();
     let mut applied = Vec::with_capacity(2 * (steps + 1));
     for k in 0..=steps {
@@ -596,5 +599,21 @@ mod tests {
         // 5 × 2 m car: √(2.5² + 1²) = 2.693 m.
         assert!((planning.radius - (15.5 + 7.25f64.sqrt())).abs() < 1e-12);
         assert_eq!(fp.safety.barrier, BarrierMode::Footprint);
+    }
+
+    #[test]
+    fn an_episode_keeps_the_control_it_started_from() {
+        // A DAgger label starts from the model's control, not the sampler's zero.
+        let cfg = expert_config(3, 20, BarrierMode::Disk).unwrap();
+        let mut scenario = sample(1, 4).unwrap().remove(0);
+        scenario.start.u = [0.02, 0.5];
+        let (data, entry, _, _) = episode(&cfg, &scenario, 3, None).unwrap();
+        assert_eq!(data.u_start, [0.02, 0.5]);
+        assert_ne!(
+            data.u[..2],
+            data.u_start[..],
+            "the expert's first control is its own"
+        );
+        assert!(entry.min_b > 0.0);
     }
 }

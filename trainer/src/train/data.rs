@@ -122,9 +122,18 @@ pub(super) fn gather(
         });
         targets.push(Tensor::from_vec(target, (b, 2), &dev)?);
     }
+    // A window from an episode's first row starts from the control the episode started with,
+    // so that the expert's first step away from it (a jump of the held control) is learned too.
     let u0: Vec<f64> = picks
         .iter()
-        .flat_map(|&(e, s, _)| episodes[e].u[s * 2..s * 2 + 2].to_vec())
+        .flat_map(|&(e, s, _)| {
+            let ep = episodes[e];
+            if s == 0 {
+                ep.u_start.to_vec()
+            } else {
+                ep.u[s * 2..s * 2 + 2].to_vec()
+            }
+        })
         .collect();
     Ok(SeqBatch {
         periods,
@@ -225,4 +234,33 @@ pub(super) fn split<T>(picks: &[T], parts: usize) -> Vec<&[T]> {
         at += n;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_window_from_the_first_row_starts_from_the_episodes_start_control() {
+        let rays = 3;
+        let steps = 4;
+        let ep = dataset::EpisodeData {
+            lidar: vec![20.0; steps * rays],
+            state: (0..steps * 4).map(|i| i as f64).collect(),
+            obstacle: vec![0.0; steps * 3],
+            u: vec![-0.4, 4.0, -0.3, 3.0, -0.2, 2.0, -0.1, 1.0],
+            u_next: vec![-0.3, 3.0, -0.2, 2.0, -0.1, 1.0, 0.0, 0.0],
+            t: vec![0.0, 0.1, 0.2, 0.3],
+            u_start: [0.0, -1.0],
+        };
+        let mut rng = SimRng::new(1);
+        let picks = [(0, 0, 0.0), (0, 1, 0.0), (0, 2, 0.0)];
+        let b = gather(&[&ep], &picks, 2, rays, 30.0, &mut rng).unwrap();
+        let u0 = b.u0.to_vec2::<f64>().unwrap();
+        // Row 0: before the expert's first control; later rows: the control held over them.
+        assert_eq!(u0, vec![vec![0.0, -1.0], vec![-0.3, 3.0], vec![-0.2, 2.0]]);
+        // Each period's target is the next period's control, whichever the window's start.
+        let t0 = b.targets[0].to_vec2::<f64>().unwrap();
+        assert_eq!(t0, vec![vec![-0.3, 3.0], vec![-0.2, 2.0], vec![-0.1, 1.0]]);
+    }
 }
