@@ -7,12 +7,15 @@
 //! wide starts, next to the expert on the same starts: `history.json`.
 //!
 //! Layout of `--out`: `round-R/data` (the aggregated dataset: the base's training episodes, the
-//! rounds' labelled ones, the base's validation episode last), `round-R/model`, `history.json`.
+//! rounds' labelled ones, the base's validation episode last), `round-R/model`, `history.json`,
+//! and `dagger.{svg,png}` (each round's Conser. per family next to the expert's, and how far the
+//! model's path is from the expert's).
 //! A finished round is not run again: an interrupted run resumes at the first unfinished round.
 
 use crate::dataset::{episode_name, load, sha256_hex, Dataset, DatasetConfig, FileEntry, Manifest};
 use crate::files::{check_output_dir, read, write_atomic};
 use crate::generate::{episode, expert_config};
+use crate::plots::{save, Curve, LinePlot, Stacked};
 use crate::reproduce::train_args;
 use crate::starts::wide;
 use crate::train::{ModelArg, TrainArgs};
@@ -114,6 +117,17 @@ pub struct RoundRecord {
     /// m² (the ahead and after-drag starts, with their large `b`, dominate the overall mean).
     #[serde(default)]
     pub families: Vec<FamilyConser>,
+    /// Mean over the evaluation set of the mean distance between the model's position and the
+    /// expert's at the same 0.01 s samples, m: a small Conser. is only the expert's if the path
+    /// is too (absent in histories written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deviation: Option<f64>,
+    /// Evaluation episodes with a relaxed QP (absent in older histories).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relaxed: Option<usize>,
+    /// The best validation loss of the round's training (absent for round 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_loss: Option<f64>,
 }
 
 /// A family's Conser. (mean, std): the model's and the expert's.
@@ -121,6 +135,23 @@ pub type FamilyConser = (String, [f64; 2], [f64; 2]);
 
 /// Conser. (mean, std), Safety, collisions, overtakes.
 type Figures = ([f64; 2], f64, usize, usize);
+
+/// What an evaluation of the fixed set gives a round's record.
+struct Evaluation {
+    figures: Figures,
+    families: Vec<FamilyConser>,
+    deviation: f64,
+    relaxed: usize,
+}
+
+/// One closed-loop episode of [`roll_out`].
+struct RolledOut {
+    metrics: EpisodeMetrics,
+    /// The states every `every` periods (empty for `every = 0`).
+    visited: Vec<Start>,
+    /// `(px, py)` at every recorded sample.
+    path: Vec<[f64; 2]>,
+}
 
 /// `history.json`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -139,7 +170,8 @@ fn mix(a: u64, b: u64) -> u64 {
 }
 
 /// The closed loop of `policy` (or the expert) on `scenarios`, noise `noise`: each episode's
-/// metrics and, every `every` periods, the state, controls, time and vehicle it visited.
+/// metrics, its path and, every `every` periods, the state, controls, time and vehicle it
+/// visited.
 fn roll_out(
     cs: &CaseStudy,
     qp: &Safety,
@@ -148,7 +180,7 @@ fn roll_out(
     scenarios: &[Scenario],
     noise: f64,
     every: usize,
-) -> anyhow::Result<Vec<(EpisodeMetrics, Vec<Start>)>> {
+) -> anyhow::Result<Vec<RolledOut>> {
     let cfg = SimConfig {
         case: cs.clone(),
         lidar: LidarConfig {
@@ -181,20 +213,38 @@ fn roll_out(
                 }
                 sim.step()?;
             }
-            Ok((sim.metrics(), visited))
+            let path = sim.samples().iter().map(|q| [q.x[0], q.x[1]]).collect();
+            Ok(RolledOut {
+                metrics: sim.metrics(),
+                visited,
+                path,
+            })
         })
         .collect()
+}
+
+/// Mean over the samples both paths have of the distance between them, m.
+fn mean_distance(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    let n = a.len().min(b.len());
+    if n == 0 {
+        return f64::NAN;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+        .sum::<f64>()
+        / n as f64
 }
 
 /// A round's record from its evaluation.
 fn record(
     round: usize,
-    episodes: usize,
-    labelled: usize,
-    dropped: usize,
-    ((conser, safety, collisions, overtakes), families): (Figures, Vec<FamilyConser>),
+    (episodes, labelled, dropped): (usize, usize, usize),
+    e: Evaluation,
     nmpc_conser: [f64; 2],
+    val_loss: Option<f64>,
 ) -> RoundRecord {
+    let (conser, safety, collisions, overtakes) = e.figures;
     RoundRecord {
         round,
         episodes,
@@ -205,12 +255,86 @@ fn record(
         collisions,
         overtakes,
         nmpc_conser,
-        families,
+        families: e.families,
+        deviation: Some(e.deviation),
+        relaxed: Some(e.relaxed),
+        val_loss,
     }
 }
 
+/// `dagger.{svg,png}` from the history: one panel per start family (the model's Conser. per
+/// round, the expert's as a dashed line), then the distance from the expert's path.
+fn plot(history: &History, stem: &Path) -> anyhow::Result<()> {
+    let rounds = &history.rounds;
+    let mut names: Vec<&str> = Vec::new();
+    for r in rounds {
+        for f in &r.families {
+            if !names.contains(&f.0.as_str()) {
+                names.push(&f.0);
+            }
+        }
+    }
+    let mut panels: Vec<LinePlot> = names
+        .iter()
+        .map(|&n| {
+            let points: Vec<(f64, f64)> = rounds
+                .iter()
+                .filter_map(|r| {
+                    let f = r.families.iter().find(|f| f.0 == n)?;
+                    Some((r.round as f64, f.1[0]))
+                })
+                .collect();
+            let expert = rounds
+                .iter()
+                .find_map(|r| r.families.iter().find(|f| f.0 == n))
+                .map_or(f64::NAN, |f| f.2[0]);
+            LinePlot {
+                title: format!("{n} starts: Conser. per round"),
+                x_label: "DAgger round".into(),
+                y_label: "Conser. (m²)".into(),
+                curves: vec![Curve {
+                    label: "model".into(),
+                    points,
+                }],
+                log_y: false,
+                hlines: vec![(expert, "NMPC expert, same starts".into())],
+                y_range: None,
+            }
+        })
+        .collect();
+    panels.push(LinePlot {
+        title: "distance from the expert's path, every evaluation start".into(),
+        x_label: "DAgger round".into(),
+        y_label: "mean distance (m)".into(),
+        curves: vec![Curve {
+            label: "model".into(),
+            points: rounds
+                .iter()
+                .filter_map(|r| Some((r.round as f64, r.deviation?)))
+                .collect(),
+        }],
+        log_y: false,
+        hlines: vec![],
+        y_range: None,
+    });
+    save(&Stacked { panels }, stem)
+}
+
+/// The episodes of `all` whose start is of family `name`.
+fn of_family<'a>(
+    all: &[&'a EpisodeMetrics],
+    families: &[&str],
+    name: &str,
+) -> Vec<&'a EpisodeMetrics> {
+    all.iter()
+        .zip(families)
+        .filter(|(_, f)| **f == name)
+        .map(|(e, _)| *e)
+        .collect()
+}
+
 /// Conser. (mean, std), Safety, collisions and overtakes of a set of episodes.
-fn figures(m: &[EpisodeMetrics]) -> Figures {
+fn figures(m: &[&EpisodeMetrics]) -> Figures {
     let n = m.len().max(1) as f64;
     let mean = m.iter().map(|e| e.min_b).sum::<f64>() / n;
     let var = m.iter().map(|e| (e.min_b - mean).powi(2)).sum::<f64>() / n;
@@ -355,7 +479,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     let drawn = wide(&cs, &safety, args.validation, mix(args.seed, 0xE7A1))?;
     let families: Vec<&'static str> = drawn.iter().map(|(_, f)| f.name()).collect();
     let validation: Vec<Scenario> = drawn.into_iter().map(|(s, _)| s).collect();
-    let nmpc: Vec<EpisodeMetrics> = roll_out(
+    let nmpc = roll_out(
         &cs,
         &qp,
         Controller::Nmpc(NmpcConfig::default()),
@@ -363,13 +487,11 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         &validation,
         0.0,
         0,
-    )?
-    .into_iter()
-    .map(|r| r.0)
-    .collect();
-    let (nmpc_conser, ..) = figures(&nmpc);
+    )?;
+    let nmpc_metrics: Vec<&EpisodeMetrics> = nmpc.iter().map(|e| &e.metrics).collect();
+    let (nmpc_conser, ..) = figures(&nmpc_metrics);
     // Conser. per family, in the order the families first appear.
-    let per_family = |m: &[EpisodeMetrics]| -> Vec<FamilyConser> {
+    let per_family = |m: &[&EpisodeMetrics]| -> Vec<FamilyConser> {
         let mut names: Vec<&str> = Vec::new();
         for f in &families {
             if !names.contains(f) {
@@ -379,19 +501,16 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         names
             .into_iter()
             .map(|n| {
-                let pick = |all: &[EpisodeMetrics]| -> Vec<EpisodeMetrics> {
-                    all.iter()
-                        .zip(&families)
-                        .filter(|(_, f)| **f == n)
-                        .map(|(e, _)| e.clone())
-                        .collect()
-                };
-                (n.to_string(), figures(&pick(m)).0, figures(&pick(&nmpc)).0)
+                let (model, expert) = (
+                    of_family(m, &families, n),
+                    of_family(&nmpc_metrics, &families, n),
+                );
+                (n.to_string(), figures(&model).0, figures(&expert).0)
             })
             .collect()
     };
-    let evaluate = |p: &Policy| -> anyhow::Result<(Figures, Vec<FamilyConser>)> {
-        let r: Vec<EpisodeMetrics> = roll_out(
+    let evaluate = |p: &Policy| -> anyhow::Result<Evaluation> {
+        let r = roll_out(
             &cs,
             &qp,
             controller.clone(),
@@ -399,21 +518,34 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             &validation,
             args.noise,
             0,
-        )?
-        .into_iter()
-        .map(|r| r.0)
-        .collect();
-        Ok((figures(&r), per_family(&r)))
+        )?;
+        let m: Vec<&EpisodeMetrics> = r.iter().map(|e| &e.metrics).collect();
+        let deviation = r
+            .iter()
+            .zip(&nmpc)
+            .map(|(a, b)| mean_distance(&a.path, &b.path))
+            .sum::<f64>()
+            / r.len().max(1) as f64;
+        Ok(Evaluation {
+            figures: figures(&m),
+            families: per_family(&m),
+            deviation,
+            relaxed: m
+                .iter()
+                .filter(|e| e.relaxed_steps > 0 || e.relaxed_samples > 0)
+                .count(),
+        })
     };
     let save = |h: &History| -> anyhow::Result<()> {
-        write_atomic(&history_path, serde_json::to_string_pretty(h)?.as_bytes())
+        write_atomic(&history_path, serde_json::to_string_pretty(h)?.as_bytes())?;
+        plot(h, &args.out.join("dagger"))
     };
     if history.rounds.is_empty() {
         let e = evaluate(&init)?;
         let episodes = base.manifest.files.len();
         history
             .rounds
-            .push(record(0, episodes, 0, 0, e, nmpc_conser));
+            .push(record(0, (episodes, 0, 0), e, nmpc_conser, None));
         save(&history)?;
     }
     let expert = expert_config(steps, 20, BarrierMode::Disk)?;
@@ -446,7 +578,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             args.label_every,
         )?
         .into_iter()
-        .flat_map(|(_, v)| v)
+        .flat_map(|e| e.visited)
         .collect();
         let labelled: Vec<anyhow::Result<Option<Labelled>>> = visited
             .par_iter()
@@ -505,20 +637,32 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         let model = load_policy(&dir.join("model"))?;
         let e = evaluate(&model)?;
         let episodes = prev.manifest.files.len() + extra.len();
-        let rec = record(r, episodes, extra.len(), dropped, e, nmpc_conser);
+        let val_loss = model
+            .config()
+            .training
+            .as_ref()
+            .and_then(|t| t.get("val_loss")?.as_f64());
+        let rec = record(
+            r,
+            (episodes, extra.len(), dropped),
+            e,
+            nmpc_conser,
+            val_loss,
+        );
         history.rounds.retain(|h| h.round != r);
         history.rounds.push(rec);
         save(&history)?;
     }
     writeln!(
         out,
-        "| round | data episodes | labelled (dropped) | Conser. (m²) | Safety (m²) | collisions | overtakes | NMPC Conser. (m²) |"
+        "| round | data episodes | labelled (dropped) | Conser. (m²) | Safety (m²) | collisions | relaxed QPs (episodes) | overtakes | distance from the expert's path (m) | NMPC Conser. (m²) |"
     )?;
-    writeln!(out, "|---|---|---|---|---|---|---|---|")?;
+    writeln!(out, "|---|---|---|---|---|---|---|---|---|---|")?;
+    let or_dash = |v: Option<String>| v.unwrap_or_else(|| "—".into());
     for h in &history.rounds {
         writeln!(
             out,
-            "| {} | {} | {} ({}) | {:.2} ± {:.2} | {:.3} | {} | {}/{} | {:.2} ± {:.2} |",
+            "| {} | {} | {} ({}) | {:.2} ± {:.2} | {:.3} | {} | {} | {}/{} | {} | {:.2} ± {:.2} |",
             h.round,
             h.episodes,
             h.labelled,
@@ -527,8 +671,10 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             h.conser[1],
             h.safety,
             h.collisions,
+            or_dash(h.relaxed.map(|n| n.to_string())),
             h.overtakes,
             args.validation,
+            or_dash(h.deviation.map(|d| format!("{d:.2}"))),
             h.nmpc_conser[0],
             h.nmpc_conser[1]
         )?;
@@ -546,6 +692,11 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             parts.join(", ")
         )?;
     }
-    writeln!(out, "-> {}", history_path.display())?;
+    writeln!(
+        out,
+        "-> {} and {}",
+        history_path.display(),
+        args.out.join("dagger.svg").display()
+    )?;
     Ok(())
 }

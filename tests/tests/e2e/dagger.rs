@@ -66,6 +66,21 @@ fn a_dagger_round_labels_aggregates_retrains_and_resumes() {
         !fam.is_empty() && fam.iter().all(|f| f[0].is_string() && f[1][0].is_f64()),
         "{h}"
     );
+    // Each round: how far the model's path is from the expert's, its relaxed QPs, and (after
+    // training) its validation loss; all of it drawn next to the expert's Conser.
+    for r in rounds {
+        let d = r["deviation"].as_f64().unwrap();
+        assert!(d.is_finite() && d >= 0.0, "{h}");
+        assert!(r["relaxed"].as_u64().unwrap() <= 2, "{h}");
+    }
+    assert!(rounds[0].get("val_loss").is_none(), "{h}");
+    assert!(rounds[1]["val_loss"].as_f64().unwrap() > 0.0, "{h}");
+    let svg = fs::read_to_string(a.join("dagger.svg")).unwrap();
+    assert!(
+        svg.contains("NMPC expert") && svg.contains("distance from the expert"),
+        "{svg}"
+    );
+    assert!(fs::metadata(a.join("dagger.png")).unwrap().len() > 1000);
     // The aggregate: the base's training episodes, the labels, the base's validation episode last.
     let base = load(&data).unwrap();
     let agg = load(&a.join("round-1/data")).unwrap();
