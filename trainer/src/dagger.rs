@@ -700,3 +700,64 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn round(r: usize, behind: f64, deviation: Option<f64>) -> RoundRecord {
+        RoundRecord {
+            round: r,
+            episodes: 10,
+            labelled: 0,
+            dropped: 0,
+            conser: [behind, 0.0],
+            safety: 0.5,
+            collisions: 0,
+            overtakes: 2,
+            nmpc_conser: [1.47, 0.0],
+            families: vec![
+                ("behind".into(), [behind, 0.0], [1.47, 0.0]),
+                ("beside".into(), [30.0, 0.0], [6.0, 0.0]),
+            ],
+            deviation,
+            relaxed: Some(0),
+            val_loss: None,
+        }
+    }
+
+    #[test]
+    fn the_plot_draws_every_family_next_to_the_expert_from_the_first_round_on() {
+        let dir = std::env::temp_dir().join(format!("dcbf-dagger-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let stem = dir.join("dagger");
+        let mut h = History {
+            settings: String::new(),
+            rounds: vec![round(0, 4.0, Some(2.0))],
+        };
+        // Round 0 alone: a point per panel, marked.
+        plot(&h, &stem).unwrap();
+        let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
+        assert!(svg.contains("behind starts") && svg.contains("beside starts"));
+        assert!(svg.contains("NMPC expert, same starts"));
+        assert_eq!(
+            svg.matches("<circle").count(),
+            3,
+            "two families and the distance"
+        );
+        // A history from before the distance was recorded still draws.
+        h.rounds.push(round(1, 2.0, None));
+        plot(&h, &stem).unwrap();
+        let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
+        assert!(svg.contains("<polyline"), "the rounds joined");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_distance_between_paths_is_over_the_samples_both_have() {
+        let a = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]];
+        let b = [[0.0, 3.0], [1.0, 4.0]];
+        assert!((mean_distance(&a, &b) - 3.5).abs() < 1e-12);
+        assert!(mean_distance(&a, &[]).is_nan());
+    }
+}

@@ -42,14 +42,20 @@ pub struct OpenLoop {
     pub runs: Vec<OpenLoopRun>,
 }
 
-/// Period `k` of `episode` as a scenario of its own: the expert's state and controls at `t_k`,
-/// the vehicle where the data has it then (constant velocity: the scene shifted to `t = 0`).
+/// Period `k` of `episode` as a scenario of its own: the expert's state and controls at `t_k`
+/// (for `k = 0` the control the episode started from, as training's windows take it), the
+/// vehicle where the data has it then (constant velocity: the scene shifted to `t = 0`).
 fn period_scenario(cs: &CaseStudy, episode: &EpisodeData, k: usize) -> Scenario {
     let s = &episode.state[4 * k..4 * k + 4];
     let o = &episode.obstacle[3 * k..3 * k + 3];
+    let u = if k == 0 {
+        episode.u_start
+    } else {
+        [episode.u[2 * k], episode.u[2 * k + 1]]
+    };
     let start = Start {
         x: [s[0], s[1], s[2], s[3]],
-        u: [episode.u[2 * k], episode.u[2 * k + 1]],
+        u,
         obstacle: cs.obstacle(o[0], o[1], o[2]),
     };
     Scenario::new(start, k as u64)
@@ -197,6 +203,18 @@ mod tests {
                 assert!((a - f64::from(b)).abs() < 1e-4, "period {k}: {a} vs {b}");
             }
             assert_eq!(&sim.state()[..4], &episode.state[4 * k..4 * k + 4]);
+            // Period 0 from the control the episode started from, as training's windows.
+            let u = if k == 0 {
+                episode.u_start.to_vec()
+            } else {
+                episode.u[2 * k..2 * k + 2].to_vec()
+            };
+            assert_eq!(&sim.state()[4..6], &u[..], "period {k}");
         }
+        assert_ne!(
+            episode.u[..2],
+            episode.u_start[..],
+            "the expert's first jump"
+        );
     }
 }

@@ -137,7 +137,11 @@ fn line_chart<DB: DrawingBackend>(
     caption_size: u32,
 ) -> anyhow::Result<()> {
     let pts = || p.curves.iter().flat_map(|c| finite(&c.points, p.log_y));
-    let (x0, x1) = range(pts().map(|q| q.0), 0.0);
+    let (x0, x1) = match range(pts().map(|q| q.0), 0.0) {
+        // A single x (a curve of one point): a unit-wide axis around it.
+        (a, b) if b - a < 1e-6 => (a - 0.5, b + 0.5),
+        r => r,
+    };
     let ys = pts()
         .map(|q| q.1)
         .chain(p.hlines.iter().map(|h| h.0))
@@ -178,6 +182,13 @@ fn line_chart<DB: DrawingBackend>(
             }
             for (i, c) in p.curves.iter().enumerate() {
                 let color = PALETTE[i % PALETTE.len()];
+                let points = finite(&c.points, p.log_y);
+                if points.len() == 1 {
+                    // No line to draw through one point: mark it.
+                    chart
+                        .draw_series(points.iter().map(|&q| Circle::new(q, 4, color.filled())))
+                        .map_err(perr)?;
+                }
                 chart
                     .draw_series(LineSeries::new(
                         finite(&c.points, p.log_y),
