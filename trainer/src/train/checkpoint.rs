@@ -91,6 +91,49 @@ pub(super) fn read_checkpoint(trainer: &mut Trainer, out: &Path) -> anyhow::Resu
     Ok(())
 }
 
+/// Carries the optimiser's running averages of `g²` from an `--init` model's training
+/// (`DIR/checkpoint/optimizer.safetensors`, which `train` writes beside every model) for the
+/// variables it holds with the same shape; the others start from zero. Returns how many were
+/// carried (0 without a checkpoint: a model exported alone).
+///
+/// Why: RMSprop's first step from a zero average moves every parameter by `lr / √(1 − α)`
+/// (10× the learning rate) in the sign of its gradient, whatever the gradient's size. From
+/// scratch that is harmless; to a trained model it is a jolt that one DAgger round measured
+/// taking the training loss from 0.01 to 4.3 in one step, and it never recovered.
+pub(super) fn carry_init_optimizer(trainer: &mut Trainer, dir: &Path) -> anyhow::Result<usize> {
+    let p = dir.join("checkpoint").join("optimizer.safetensors");
+    if !p.is_file() {
+        return Ok(0);
+    }
+    let t = candle_core::safetensors::load_buffer(&read(&p)?, &Device::Cpu)
+        .with_context(|| format!("{}: not a safetensors file", p.display()))?;
+    let mut carried = 0;
+    let state = trainer
+        .names
+        .iter()
+        .zip(trainer.opt.state())
+        .map(|(n, current)| match t.get(n) {
+            Some(s)
+                if s.dims() == current.dims()
+                    && s.flatten_all()?
+                        .to_dtype(DType::F64)?
+                        .to_vec1::<f64>()?
+                        .iter()
+                        .all(|v| v.is_finite() && *v >= 0.0) =>
+            {
+                carried += 1;
+                Ok(s.clone())
+            }
+            _ => Ok(current.clone()),
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    trainer
+        .opt
+        .set_state(state)
+        .with_context(|| format!("{}", p.display()))?;
+    Ok(carried)
+}
+
 /// Loads `DIR/model.json` and `DIR/model.safetensors` of an `--init` model.
 pub(super) fn load_init(
     dir: &Path,
@@ -124,4 +167,67 @@ pub(super) fn load_into(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ode::Solver;
+    use crate::model::synthesized::ThetaMode;
+    use dcbf_core::policy::Kind;
+
+    fn trainer() -> Trainer {
+        let model = TrainModel::new(
+            &CaseStudy::default(),
+            ModelConfig::default_shape(Kind::Dcbf),
+            ThetaMode::Head,
+            1.5,
+            Solver::Rk4 { substeps: 1 },
+            [0.1, 1.0],
+            DType::F64,
+            3,
+        )
+        .unwrap();
+        Trainer::new(model, 1e-3, 1, 10, 100, 30.0).unwrap()
+    }
+
+    #[test]
+    fn a_warm_start_carries_the_optimisers_averages_it_can() {
+        let dir = std::env::temp_dir().join(format!("dcbf-carry-{}", std::process::id()));
+        let mut t = trainer();
+        assert_eq!(
+            carry_init_optimizer(&mut t, &dir).unwrap(),
+            0,
+            "no checkpoint"
+        );
+        // A checkpoint holding every variable's average but one, and one of another shape.
+        let names = t.names.clone();
+        let (skip, wrong) = (&names[0], &names[1]);
+        let entries: Vec<_> = names
+            .iter()
+            .zip(t.opt.state())
+            .filter(|(n, _)| *n != skip)
+            .map(|(n, s)| {
+                let v = if n == wrong {
+                    Tensor::ones(3, DType::F64, &Device::Cpu).unwrap()
+                } else {
+                    (s.ones_like().unwrap() * 0.25).unwrap()
+                };
+                tensor_entry(n, &v, DType::F64).unwrap()
+            })
+            .collect();
+        write_atomic(
+            &dir.join("checkpoint/optimizer.safetensors"),
+            &serialize(&entries).unwrap(),
+        )
+        .unwrap();
+        let mut t = trainer();
+        assert_eq!(carry_init_optimizer(&mut t, &dir).unwrap(), names.len() - 2);
+        for (n, s) in names.iter().zip(t.opt.state()) {
+            let v = s.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let want = if n == skip || n == wrong { 0.0 } else { 0.25 };
+            assert!(v.iter().all(|&x| x == want), "{n}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

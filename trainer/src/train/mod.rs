@@ -46,7 +46,9 @@ mod step;
 pub(crate) use args::check_lr_gains;
 use args::{check_args, solver_of};
 pub use args::{ModelArg, ObservationArg, ThetaArg, TrainArgs, TrainSolver};
-use checkpoint::{load_init, load_into, read_checkpoint, write_best, write_checkpoint};
+use checkpoint::{
+    carry_init_optimizer, load_init, load_into, read_checkpoint, write_best, write_checkpoint,
+};
 use data::{check_dataset, gather, split};
 pub use data::{epoch_plan, epoch_rng, fit_config, loss_scale};
 pub use step::{StepReport, Trainer};
@@ -207,6 +209,10 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some(lr) = args.lr_gains {
         trainer.set_lr("extra.gains", lr)?;
     }
+    let carried = match (&resumed, &args.init) {
+        (None, Some(dir)) => carry_init_optimizer(&mut trainer, dir)?,
+        _ => 0,
+    };
     let mut state = match resumed {
         Some(s) => {
             read_checkpoint(&mut trainer, &args.out)?;
@@ -244,6 +250,13 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         args.noise,
         if state.epochs_done > 0 { format!(", resuming after epoch {}", state.epochs_done) } else { String::new() }
     )?;
+    if carried > 0 {
+        writeln!(
+            out,
+            "warm start: the optimiser's averages of {carried} of {} variables carried from the --init model's checkpoint",
+            trainer.names.len()
+        )?;
+    }
     if state.epochs_done == 0 {
         let v = trainer.loss(&val)?;
         writeln!(out, "epoch 0: validation loss {v:.5}")?;
