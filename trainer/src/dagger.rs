@@ -8,8 +8,8 @@
 //!
 //! Layout of `--out`: `round-R/data` (the aggregated dataset: the base's training episodes, the
 //! rounds' labelled ones, the base's validation episode last), `round-R/model`, `history.json`,
-//! and `dagger.{svg,png}` (each round's Conser. per family next to the expert's, and how far the
-//! model's path is from the expert's).
+//! and `dagger.{svg,png}` (each round's Conser. per family next to the expert's, its Safety, and
+//! how far the model's path is from the expert's).
 //! A finished round is not run again: an interrupted run resumes at the first unfinished round.
 
 use crate::dataset::{episode_name, load, sha256_hex, Dataset, DatasetConfig, FileEntry, Manifest};
@@ -263,7 +263,8 @@ fn record(
 }
 
 /// `dagger.{svg,png}` from the history: one panel per start family (the model's Conser. per
-/// round, the expert's as a dashed line), then the distance from the expert's path.
+/// round, the expert's as a dashed line), then the Safety and the distance from the expert's
+/// path.
 fn plot(history: &History, stem: &Path) -> anyhow::Result<()> {
     let rounds = &history.rounds;
     let mut names: Vec<&str> = Vec::new();
@@ -302,6 +303,18 @@ fn plot(history: &History, stem: &Path) -> anyhow::Result<()> {
             }
         })
         .collect();
+    panels.push(LinePlot {
+        title: "Safety: the smallest b over every evaluation start".into(),
+        x_label: "DAgger round".into(),
+        y_label: "min b (m²)".into(),
+        curves: vec![Curve {
+            label: "model".into(),
+            points: rounds.iter().map(|r| (r.round as f64, r.safety)).collect(),
+        }],
+        log_y: false,
+        hlines: vec![(0.0, "b = 0".into())],
+        y_range: None,
+    });
     panels.push(LinePlot {
         title: "distance from the expert's path, every evaluation start".into(),
         x_label: "DAgger round".into(),
@@ -742,8 +755,8 @@ mod tests {
         assert!(svg.contains("NMPC expert, same starts"));
         assert_eq!(
             svg.matches("<circle").count(),
-            3,
-            "two families and the distance"
+            4,
+            "two families, the Safety and the distance"
         );
         // A history from before the distance was recorded still draws.
         h.rounds.push(round(1, 2.0, None));

@@ -208,7 +208,7 @@ impl EpisodeData {
             bail!("{what}: tensor 'lidar' has a non-finite value at {i}");
         }
         // `u_start` came later: a file without it holds the six others only.
-        let has_start = st.names().iter().any(|n| *n == "u_start");
+        let has_start = st.names().contains(&"u_start");
         let (names, expected) = (st.names().len(), 6 + usize::from(has_start));
         if names != expected {
             bail!("{what}: holds {names} tensors, expected {expected}");
