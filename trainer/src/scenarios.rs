@@ -1,5 +1,5 @@
-//! `trainer scenarios`: a scenario file of seeded starts from the default sampler, inside the
-//! start set of the chosen barrier mode and feasibility layer.
+//! `trainer scenarios`: a scenario file of seeded starts from the default sampler (or one start
+//! family's box), inside the start set of the chosen barrier mode and feasibility layer.
 
 use crate::files::write_atomic;
 use crate::SafetyArgs;
@@ -20,6 +20,10 @@ pub struct ScenariosArgs {
     /// Seed of the sampler; scenario i gets the episode seed `seed * 100000 + i`.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Draw the starts from this family's box (as `generate --starts wide` and `soak` do)
+    /// instead of the default sampler's, still inside the start set.
+    #[arg(long, value_enum)]
+    pub family: Option<crate::starts::Family>,
     /// The start set the starts are drawn inside (the barrier mode's chain and, with the
     /// feasibility rows, a backup manoeuvre's certificate).
     #[command(flatten)]
@@ -59,7 +63,13 @@ pub fn run(args: &ScenariosArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             args.out.display()
         );
     }
-    let scenarios = sample_with(args.count, args.seed, &args.safety.safety())?;
+    let safety = args.safety.safety();
+    let scenarios = match args.family {
+        Some(f) => {
+            crate::starts::of_family(&CaseStudy::default(), &safety, f, args.count, args.seed)?
+        }
+        None => sample_with(args.count, args.seed, &safety)?,
+    };
     write_atomic(&args.out, scenarios_to_json(&scenarios).as_bytes())?;
     writeln!(
         out,

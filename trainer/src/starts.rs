@@ -287,17 +287,44 @@ pub fn wide(
     (0..count)
         .map(|i| {
             let family = WIDE[i % WIDE.len()];
-            let mut rng = SimRng::new(
-                dcbf_core::rng::SplitMix64::new(seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9))
-                    .next_u64(),
-            );
-            let start = match family {
-                Family::Boundary => boundary_start(cs, safety, &mut rng, &mut Draws::default())?,
-                f => draw(cs, &f.sampler(safety), f, &mut rng, &mut 0)?,
-            };
-            let scenario_seed = seed.wrapping_mul(100_000).wrapping_add(i as u64);
-            Ok((Scenario::new(start, scenario_seed), family))
+            Ok((nth_start(cs, safety, family, seed, i)?, family))
         })
+        .collect()
+}
+
+/// Start `i` of `family` for `seed`: drawn from its own stream, with the default sampler's
+/// scenario seed `seed · 100000 + i`.
+fn nth_start(
+    cs: &CaseStudy,
+    safety: &Safety,
+    family: Family,
+    seed: u64,
+    i: usize,
+) -> anyhow::Result<Scenario> {
+    let mut rng = SimRng::new(
+        dcbf_core::rng::SplitMix64::new(seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9)).next_u64(),
+    );
+    let start = match family {
+        Family::Boundary => boundary_start(cs, safety, &mut rng, &mut Draws::default())?,
+        f => draw(cs, &f.sampler(safety), f, &mut rng, &mut 0)?,
+    };
+    Ok(Scenario::new(
+        start,
+        seed.wrapping_mul(100_000).wrapping_add(i as u64),
+    ))
+}
+
+/// `count` starts of `family` from `seed`, start `i` from its own stream as in [`wide`], with
+/// the default sampler's scenario seeds (`trainer scenarios --family`).
+pub fn of_family(
+    cs: &CaseStudy,
+    safety: &Safety,
+    family: Family,
+    count: usize,
+    seed: u64,
+) -> anyhow::Result<Vec<Scenario>> {
+    (0..count)
+        .map(|i| nth_start(cs, safety, family, seed, i))
         .collect()
 }
 
@@ -305,6 +332,35 @@ pub fn wide(
 mod tests {
     use super::*;
     use crate::SafetyArgs;
+
+    #[test]
+    fn a_familys_starts_are_its_own_and_in_the_start_set() {
+        let cs = CaseStudy::default();
+        let safety = Safety::default();
+        let beside = of_family(&cs, &safety, Family::Beside, 6, 7).unwrap();
+        assert_eq!(beside.len(), 6);
+        let sampler = Family::Beside.sampler(&safety);
+        for s in &beside {
+            let gap = s.start.x[0] - s.start.obstacle.x0;
+            assert!((sampler.gap.0..=sampler.gap.1).contains(&gap), "{s:?}");
+            assert!(
+                (sampler.py.0..=sampler.py.1).contains(&s.start.x[1]),
+                "{s:?}"
+            );
+            assert!(cs
+                .check_start(&safety, &s.start.x, &s.start.u, &[s.start.obstacle], cs.p)
+                .is_ok());
+        }
+        // Deterministic, a longer list begins with the shorter, another seed differs.
+        let more = of_family(&cs, &safety, Family::Beside, 8, 7).unwrap();
+        assert_eq!(format!("{:?}", &more[..6]), format!("{beside:?}"));
+        let other = of_family(&cs, &safety, Family::Beside, 6, 8).unwrap();
+        assert_ne!(format!("{other:?}"), format!("{beside:?}"));
+        let edge = of_family(&cs, &safety, Family::Boundary, 2, 7).unwrap();
+        assert!(edge.iter().all(|s| cs
+            .check_start(&safety, &s.start.x, &s.start.u, &[s.start.obstacle], cs.p)
+            .is_ok()));
+    }
 
     #[test]
     fn boundary_starts_are_in_the_set_within_the_tolerance_of_a_rejected_point() {

@@ -737,3 +737,35 @@ fn a_model_of_the_other_barrier_mode_runs_and_is_noted() {
     assert_eq!(run_with("node", "disk"), "");
     let _ = fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_start_familys_scenario_file_is_its_box_and_runs() {
+    let dir = temp_dir("family");
+    let f = dir.join("beside.json");
+    let fs_ = f.to_str().unwrap();
+    super::common::subcommand(
+        "scenarios",
+        &[
+            "--family", "beside", "--count", "3", "--seed", "7", "--out", fs_,
+        ],
+    )
+    .unwrap();
+    let v: serde_json::Value = serde_json::from_str(&fs::read_to_string(&f).unwrap()).unwrap();
+    let list = v["scenarios"].as_array().unwrap();
+    assert_eq!(list.len(), 3);
+    for s in list {
+        let py = s["ego"]["py"].as_f64().unwrap();
+        assert!((3.8..=6.5).contains(&py), "beside the vehicle: {s}");
+    }
+    let out = dir.join("sim");
+    simulate(&[
+        "--scenarios",
+        fs_,
+        "--controller",
+        "nmpc",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    assert_eq!(summary(&out)["episodes"].as_u64(), Some(3));
+}
