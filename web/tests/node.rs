@@ -214,11 +214,11 @@ fn the_barrier_toggle_restarts_the_same_start_with_the_other_rows() {
 
 /// The footprint's promise, from the page's starts at the paper's 40 % noise: the dCBF car's
 /// rectangle never touches the vehicle's (every 0.01 s sample), its corners stay outside their
-/// disk and its QP is never relaxed; the neural ODE's contact shows the check sees contacts.
+/// disk and its QP is never relaxed; a driven round into a stopped vehicle, where the
+/// unfiltered car touches it, shows the check sees contacts.
 #[wasm_bindgen_test(unsupported = test)]
 fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
     let models = models();
-    let mut node_contacts = 0;
     for seed in [1.0, 2.0, 5.0] {
         let mut sim = Simulation::new(&models, seed).ok().unwrap();
         sim.set_noise(0.4).ok().unwrap();
@@ -242,9 +242,26 @@ fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
             rows.feasibility.uncertified_periods, 0,
             "seed {seed}: uncertified periods"
         );
-        node_contacts += node.contacts.samples;
+        eprintln!(
+            "seed {seed}: the neural ODE's contact samples {}",
+            node.contacts.samples
+        );
     }
-    assert!(node_contacts > 0, "the neural ODE touches the vehicle");
+    // The vehicle stopped 30 m ahead, the throttle flat out for 8 s: the unfiltered car runs
+    // into it, the filtered one never touches it.
+    let mut sim = Simulation::new(&models, 2.0).ok().unwrap();
+    sim.set_driver(true).ok().unwrap();
+    let p = sim.scene().read_cars()[CAR_NODE].pose;
+    sim.set_obstacle_speed(0.0).ok().unwrap();
+    sim.set_obstacle(p.px + 30.0 * p.theta.cos(), p.py + 30.0 * p.theta.sin())
+        .ok()
+        .unwrap();
+    sim.drive(0.0, 20.0).ok().unwrap();
+    sim.set_speed(20.0).ok().unwrap();
+    run_for(&mut sim, 8.0);
+    let cars = sim.scene().read_cars();
+    assert!(cars[CAR_NODE].contacts.samples > 0, "{cars:?}");
+    assert_eq!(cars[CAR_DCBF].contacts.samples, 0, "{cars:?}");
 }
 
 #[wasm_bindgen_test(unsupported = test)]

@@ -108,25 +108,23 @@ pub(super) fn carry_init_optimizer(trainer: &mut Trainer, dir: &Path) -> anyhow:
     let t = candle_core::safetensors::load_buffer(&read(&p)?, &Device::Cpu)
         .with_context(|| format!("{}: not a safetensors file", p.display()))?;
     let mut carried = 0;
-    let state = trainer
-        .names
-        .iter()
-        .zip(trainer.opt.state())
-        .map(|(n, current)| match t.get(n) {
-            Some(s)
-                if s.dims() == current.dims()
-                    && s.flatten_all()?
-                        .to_dtype(DType::F64)?
-                        .to_vec1::<f64>()?
-                        .iter()
-                        .all(|v| v.is_finite() && *v >= 0.0) =>
-            {
+    let mut state = Vec::with_capacity(trainer.names.len());
+    for (n, current) in trainer.names.iter().zip(trainer.opt.state()) {
+        match t.get(n) {
+            Some(s) if s.dims() == current.dims() => {
+                let v = s.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+                if !v.iter().all(|x| x.is_finite() && *x >= 0.0) {
+                    bail!(
+                        "{}: `{n}` holds a negative or non-finite average of g²",
+                        p.display()
+                    );
+                }
                 carried += 1;
-                Ok(s.clone())
+                state.push(s.clone());
             }
-            _ => Ok(current.clone()),
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+            _ => state.push(current.clone()),
+        }
+    }
     trainer
         .opt
         .set_state(state)
@@ -223,6 +221,21 @@ mod tests {
         .unwrap();
         let mut t = trainer();
         assert_eq!(carry_init_optimizer(&mut t, &dir).unwrap(), names.len() - 2);
+        // A corrupted average is named, not carried.
+        let nan = (t.opt.state()[2].ones_like().unwrap() * f64::NAN).unwrap();
+        let bad = dir.join("bad");
+        write_atomic(
+            &bad.join("checkpoint/optimizer.safetensors"),
+            &serialize(&[tensor_entry(&names[2], &nan, DType::F64).unwrap()]).unwrap(),
+        )
+        .unwrap();
+        let e = carry_init_optimizer(&mut trainer(), &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(names[2].as_str()) && e.contains("non-finite"),
+            "{e}"
+        );
         for (n, s) in names.iter().zip(t.opt.state()) {
             let v = s.flatten_all().unwrap().to_vec1::<f64>().unwrap();
             let want = if n == skip || n == wrong { 0.0 } else { 0.25 };
