@@ -170,24 +170,7 @@ pub(super) fn load_into(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::ode::Solver;
-    use crate::model::synthesized::ThetaMode;
-    use dcbf_core::policy::Kind;
-
-    fn trainer() -> Trainer {
-        let model = TrainModel::new(
-            &CaseStudy::default(),
-            ModelConfig::default_shape(Kind::Dcbf),
-            ThetaMode::Head,
-            1.5,
-            Solver::Rk4 { substeps: 1 },
-            [0.1, 1.0],
-            DType::F64,
-            3,
-        )
-        .unwrap();
-        Trainer::new(model, 1e-3, 1, 10, 100, 30.0).unwrap()
-    }
+    use crate::train::step::tests::test_trainer as trainer;
 
     #[test]
     fn a_warm_start_carries_the_optimisers_averages_it_can() {

@@ -177,15 +177,15 @@ impl Trainer {
 }
 
 #[cfg(test)]
-mod tests {
+pub(in crate::train) mod tests {
     use super::*;
     use crate::model::ode::Solver;
     use crate::model::synthesized::ThetaMode;
     use dcbf_core::config::CaseStudy;
     use dcbf_core::policy::{Kind, ModelConfig};
 
-    #[test]
-    fn a_variable_can_train_at_its_own_rate() {
+    /// A dCBF trainer of the default shape at `lr` 1e-3 (the train module's tests share it).
+    pub(in crate::train) fn test_trainer() -> Trainer {
         let model = TrainModel::new(
             &CaseStudy::default(),
             ModelConfig::default_shape(Kind::Dcbf),
@@ -197,7 +197,12 @@ mod tests {
             3,
         )
         .unwrap();
-        let mut t = Trainer::new(model, 1e-3, 1, 10, 100, 30.0).unwrap();
+        Trainer::new(model, 1e-3, 1, 10, 100, 30.0).unwrap()
+    }
+
+    #[test]
+    fn a_variable_can_train_at_its_own_rate() {
+        let mut t = test_trainer();
         t.set_lr("extra.gains", 0.05).unwrap();
         for (name, lr) in t.names.iter().zip(&t.opt.lr) {
             let want = if name == "extra.gains" { 0.05 } else { 1e-3 };
