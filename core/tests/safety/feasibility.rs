@@ -755,3 +755,71 @@ fn the_period_start_scan_gives_the_rows_a_fresh_scan_gives() {
     }
     assert!(compared > 100, "{compared} coefficients");
 }
+
+/// How conservative the certificate is next to the expert: the NMPC's own closed loop, from
+/// starts behind the vehicle (the default sampler) and beside it (the trainer's beside family's
+/// box), rides the disk at its `b ≥ 1.5` margin and leaves the certified set (the best backup
+/// law's score below zero at some period start) in most episodes. A filter with these rows
+/// therefore cannot follow the expert there, which bounds how close a model trained through them
+/// can come to the expert's Conser. (the README's DAgger section). Run natively only: twelve
+/// NMPC episodes per family.
+#[test]
+fn the_experts_overtakes_leave_the_certified_set_in_most_episodes() {
+    use dcbf_core::integrator::{Dopri5Options, Method};
+    use dcbf_core::lidar::LidarConfig;
+    use dcbf_core::nmpc::NmpcConfig;
+    use dcbf_core::safety::Safety;
+    use dcbf_core::sampler::StartSampler;
+    use dcbf_core::scenario::Scenario;
+    use dcbf_core::simulator::{Controller, ReferenceSpec, SimConfig, Simulation};
+    let cs = CaseStudy::default();
+    let safety = Safety::default();
+    let cfg = SimConfig {
+        case: cs.clone(),
+        lidar: LidarConfig::default(),
+        method: Method::Dopri5(Dopri5Options::default()),
+        controller: Controller::Nmpc(NmpcConfig::default()),
+        safety: safety.clone(),
+    };
+    let layer = safety.feasibility.clone().unwrap();
+    let behind = StartSampler {
+        max_draws: 100_000,
+        safety: safety.clone(),
+        ..StartSampler::default()
+    };
+    let beside = StartSampler {
+        gap: (-15.0, 10.0),
+        py: (3.8, 6.5),
+        theta: (-0.3, 0.3),
+        v: (6.0, 16.0),
+        ..behind.clone()
+    };
+    for (name, sampler) in [("behind", behind), ("beside", beside)] {
+        let mut rng = SimRng::new(7);
+        let (mut left, mut lowest, mut min_b) = (0, f64::INFINITY, f64::INFINITY);
+        for i in 0..12 {
+            let sc = Scenario::new(sampler.sample(&cs, &mut rng).unwrap(), i);
+            let mut sim = Simulation::new(cfg.clone(), &sc, ReferenceSpec::Zero).unwrap();
+            sim.run().unwrap();
+            let o = sc.start.obstacle;
+            let mut worst = f64::INFINITY;
+            for s in sim.samples().iter().step_by(10) {
+                let (ox, oy) = o.centre_at(s.t);
+                let items = safety.barrier.items(&cs, &[cs.obstacle(ox, oy, o.vx)]);
+                let f = Feasibility::new(layer.clone(), items, cs.wheelbase, cs.bounds());
+                worst = worst.min(f.certify(&s.x, &s.u, 0.0, gains()).score);
+                min_b = min_b.min(s.b);
+            }
+            left += usize::from(worst < -1e-6);
+            lowest = lowest.min(worst);
+        }
+        eprintln!(
+            "{name}: {left} of 12 expert episodes leave the certified set (lowest score {lowest:.3}); the expert's min b {min_b:.3} m²"
+        );
+        assert!(
+            min_b > 1.4 && min_b < 1.6,
+            "{name}: the expert rides its margin"
+        );
+        assert!(left >= 8, "{name}: {left} of 12");
+    }
+}
