@@ -759,7 +759,7 @@ fn the_period_start_scan_gives_the_rows_a_fresh_scan_gives() {
 /// How conservative the certificate is next to the expert: the NMPC's own closed loop, from
 /// starts behind the vehicle (the default sampler) and beside it (the trainer's beside family's
 /// box), rides the disk at its `b ≥ 1.5` margin and leaves the certified set (the best backup
-/// law's score below zero at some period start) in most episodes. A filter with these rows
+/// law's score below the rows' tolerance `−η` at some period start) in most episodes. A filter with these rows
 /// therefore cannot follow the expert there, which bounds how close a model trained through them
 /// can come to the expert's Conser. (the README's DAgger section). Run natively only: twelve
 /// NMPC episodes per family.
@@ -810,7 +810,8 @@ fn the_experts_overtakes_leave_the_certified_set_in_most_episodes() {
                 worst = worst.min(f.certify(&s.x, &s.u, 0.0, gains()).score);
                 min_b = min_b.min(s.b);
             }
-            left += usize::from(worst < -1e-6);
+            // Below what the rows allow (they hold the score above −η).
+            left += usize::from(worst < -layer.certificate.tolerance);
             lowest = lowest.min(worst);
         }
         eprintln!(
