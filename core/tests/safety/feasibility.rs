@@ -763,6 +763,7 @@ fn the_period_start_scan_gives_the_rows_a_fresh_scan_gives() {
 /// therefore cannot follow the expert there, which bounds how close a model trained through them
 /// can come to the expert's Conser. (the README's DAgger section). Run natively only: twelve
 /// NMPC episodes per family.
+#[cfg(not(target_arch = "wasm32"))]
 #[test]
 fn the_experts_overtakes_leave_the_certified_set_in_most_episodes() {
     use dcbf_core::integrator::{Dopri5Options, Method};
