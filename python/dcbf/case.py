@@ -155,7 +155,7 @@ class Simulation:
     ``scenario``: a dict (or its JSON) of one scenario entry, e.g. ``{"ego": {"px": 0, "py": 0},
     "obstacle": {"x": 20, "y": 0}, "seed": 1}`` (the start must lie in the guarantee's set);
     ``reference``: ``"adversarial"``, ``"random"``, ``"zero"``, ``"saturate-left"``,
-    ``"saturate-right"``, a :class:`Model` (or a model folder's ``pathlib.Path``), or a callable ``f(Observation) -> (δ̇, ȧ)`` called
+    ``"saturate-right"``, ``"expert"`` (the NMPC's control, reached by each period's end), a :class:`Model` (or a model folder's ``pathlib.Path``), or a callable ``f(Observation) -> (δ̇, ȧ)`` called
     once per period and held over it; ``controller``: ``"dcbf"`` (the reference through the
     filter), ``"node"`` (unfiltered) or ``"nmpc"`` (the expert; the reference is unused);
     ``method``: ``"dopri5"`` or ``"<rk4|rk38|abm|euler>x<steps>"`` (e.g. ``"rk4x1"``, ``"abmx10"``); ``noise``: LiDAR noise level in

@@ -170,7 +170,7 @@ pub struct Simulation {
 #[pymethods]
 impl Simulation {
     /// `scenario`: one scenario entry as JSON text; `reference`: one of `ReferenceSpec::NAMED`
-    /// ("adversarial", "random", "saturate-left", "saturate-right", "zero"), "held" (set by
+    /// ("adversarial", "random", "saturate-left", "saturate-right", "zero", "expert"), "held" (set by
     /// `drive`), or a [`Model`];
     /// `controller`: "dcbf", "node" or "nmpc".
     #[new]

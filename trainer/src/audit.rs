@@ -51,7 +51,8 @@ pub enum SolverKind {
 pub struct AuditArgs {
     /// What produces the reference `y`: one of core's built-in references (adversarial: full
     /// authority toward the obstacle; saturate-left / saturate-right: full steering to one side
-    /// and full throttle; random: seeded noise held over each period; zero).
+    /// and full throttle; random: seeded noise held over each period; zero; expert: the NMPC's
+    /// control, reached by each period's end).
     #[arg(long, default_value = "adversarial",
           value_parser = PossibleValuesParser::new(ReferenceSpec::NAMED))]
     pub reference: String,

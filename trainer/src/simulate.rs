@@ -46,7 +46,7 @@ impl ControllerKind {
 
 /// Where `y` comes from: `model:DIR` or one of core's built-in references
 /// ([`ReferenceSpec::NAMED`]: `adversarial`, `random`, `saturate-left`, `saturate-right`,
-/// `zero`).
+/// `zero`, `expert`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum ReferenceArg {
     /// A model folder holding `model.json` and `model.safetensors`.

@@ -82,6 +82,9 @@ pub enum ReferenceSpec {
     Saturating(f64),
     /// `y = 0`.
     Zero,
+    /// The NMPC expert's control, reached by the period's end: `y = (u* − u) / dt` with `u*`
+    /// the expert's solve at the period's start (the default NMPC settings).
+    Expert,
     /// A person's commands, changed between periods with [`Simulation::drive`] (see
     /// [`DriverReference`]); nothing commanded at the start.
     Driver,
@@ -94,12 +97,13 @@ pub enum ReferenceSpec {
 impl ReferenceSpec {
     /// The names of the built-in references that need nothing but the scenario, as the CLI and
     /// the Python package spell them.
-    pub const NAMED: [&'static str; 5] = [
+    pub const NAMED: [&'static str; 6] = [
         "adversarial",
         "random",
         "saturate-left",
         "saturate-right",
         "zero",
+        "expert",
     ];
 
     /// The built-in reference called `name` (one of [`Self::NAMED`]).
@@ -110,6 +114,7 @@ impl ReferenceSpec {
             "saturate-left" => Self::Saturating(1.0),
             "saturate-right" => Self::Saturating(-1.0),
             "zero" => Self::Zero,
+            "expert" => Self::Expert,
             _ => return None,
         })
     }
@@ -305,10 +310,18 @@ impl Simulation {
         if let Err(e @ EpisodeError::Filter { .. }) = result {
             return Err(e.into());
         }
-        if let SimReference::Policy(p) = &mut self.reference {
-            if let Some(e) = p.error.take() {
-                return Err(e.into());
+        match &mut self.reference {
+            SimReference::Policy(p) => {
+                if let Some(e) = p.error.take() {
+                    return Err(e.into());
+                }
             }
+            SimReference::Expert(r) => {
+                if let Some(e) = r.error.take() {
+                    return Err(e.into());
+                }
+            }
+            _ => {}
         }
         result?;
         self.observed = false;

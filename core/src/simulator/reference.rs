@@ -12,9 +12,39 @@ pub(super) struct PolicyReference {
     pub(super) error: Option<PolicyError>,
 }
 
-#[derive(Clone, Debug)]
+/// The NMPC expert as a reference: at each period's start it solves from the state and control
+/// there, and `y` is the rate that takes the control to the expert's by the period's end
+/// (`(u* − u) / dt`, held over the period). Unfiltered (`u̇ = y`), that is the expert with its
+/// control ramped over each period instead of jumped; through the dCBF filter it is the expert
+/// kept inside the filter's guarantee.
+#[derive(Debug)]
+pub(super) struct ExpertReference {
+    nmpc: Nmpc,
+    obstacles: Vec<Obstacle>,
+    dt: f64,
+    y: [f64; 2],
+    pub(super) error: Option<NmpcError>,
+}
+
+impl ExpertReference {
+    fn begin_period(&mut self, t: f64, x: &[f64], u: &[f64]) {
+        let (x4, u2) = ([x[0], x[1], x[2], x[3]], [u[0], u[1]]);
+        match self.nmpc.solve(x4, u2, &self.obstacles, t) {
+            Ok(step) => {
+                self.y = std::array::from_fn(|m| (step.u[m] - u2[m]) / self.dt);
+            }
+            Err(e) => {
+                self.error.get_or_insert(e);
+                self.y = [f64::NAN; 2];
+            }
+        }
+    }
+}
+
+#[derive(Debug)]
 pub(super) enum SimReference {
     Policy(PolicyReference),
+    Expert(Box<ExpertReference>),
     Adversarial(AdversarialReference),
     Random(Box<RandomReference>),
     Saturating(SaturatingReference),
@@ -26,6 +56,7 @@ impl Reference for SimReference {
     fn begin_period(&mut self, t: f64, x: &[f64], u: &[f64]) {
         match self {
             Self::Policy(_) => {}
+            Self::Expert(r) => r.begin_period(t, x, u),
             Self::Adversarial(r) => r.begin_period(t, x, u),
             Self::Random(r) => r.begin_period(t, x, u),
             Self::Saturating(r) => r.begin_period(t, x, u),
@@ -54,6 +85,7 @@ impl Reference for SimReference {
                     }
                 }
             }
+            Self::Expert(r) => out.copy_from_slice(&r.y),
             Self::Adversarial(r) => r.y(t, x, u, out),
             Self::Random(r) => r.y(t, x, u, out),
             Self::Saturating(r) => r.y(t, x, u, out),
@@ -134,6 +166,13 @@ impl SimReference {
                 Self::Saturating(SaturatingReference::new(side, authority))
             }
             ReferenceSpec::Zero => Self::Zero(ZeroReference),
+            ReferenceSpec::Expert => Self::Expert(Box::new(ExpertReference {
+                nmpc: Nmpc::new(NmpcConfig::default(), cs.clone())?,
+                obstacles: scenario.obstacles(),
+                dt: cs.dt,
+                y: [0.0; 2],
+                error: None,
+            })),
             ReferenceSpec::Driver => Self::Driver(DriverReference::default()),
             ReferenceSpec::Held => Self::Driver(DriverReference {
                 centring: 0.0,

@@ -398,3 +398,59 @@ fn every_named_reference_parses_and_nothing_else_does() {
         assert!(ReferenceSpec::named(bad).is_none(), "{bad}");
     }
 }
+
+#[test]
+fn the_expert_reference_reaches_the_experts_control_by_each_periods_end() {
+    let cs = CaseStudy::default();
+    let start = StartSampler::default().sample_many(&cs, 3, 1).remove(0);
+    let scenario = Scenario::new(start, 3);
+    let cfg = |controller, safety| SimConfig {
+        case: cs.clone(),
+        lidar: LidarConfig::default(),
+        method: Method::Dopri5(Dopri5Options::default()),
+        controller,
+        safety,
+    };
+    // Unfiltered (u̇ = y): the control at each period's end is an independent expert's solve
+    // from the period's start, fed the same states.
+    let mut sim = Simulation::new(
+        cfg(Controller::NeuralOde, Safety::default()),
+        &scenario,
+        ReferenceSpec::Expert,
+    )
+    .unwrap();
+    let mut expert = Nmpc::new(NmpcConfig::default(), cs.clone()).unwrap();
+    for _ in 0..30 {
+        let z = sim.state().to_vec();
+        let want = expert
+            .solve(
+                [z[0], z[1], z[2], z[3]],
+                [z[4], z[5]],
+                &scenario.obstacles(),
+                sim.time(),
+            )
+            .unwrap()
+            .u;
+        sim.step().unwrap();
+        let u = &sim.state()[4..6];
+        for m in 0..2 {
+            assert!((u[m] - want[m]).abs() < 1e-9, "{u:?} against {want:?}");
+        }
+    }
+    // Through the dCBF filter with the feasibility rows: the expert kept safe.
+    let mut filtered = Simulation::new(
+        cfg(Controller::Dcbf, Safety::default()),
+        &scenario,
+        ReferenceSpec::Expert,
+    )
+    .unwrap();
+    filtered.run().unwrap();
+    let m = filtered.metrics();
+    assert!(m.min_b >= -1e-3, "{m:?}");
+    assert_eq!(m.relaxed_samples, 0, "{m:?}");
+    // A named reference like the others.
+    assert!(matches!(
+        ReferenceSpec::named("expert"),
+        Some(ReferenceSpec::Expert)
+    ));
+}
