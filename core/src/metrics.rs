@@ -204,6 +204,21 @@ pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     Some(v[rank - 1])
 }
 
+/// The mean, over the samples both paths have, of the distance between two paths of
+/// `(px, py)` at the same instants, m (NaN if either is empty): a controller's deviation from
+/// another's on the same start.
+pub fn mean_distance(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    let n = a.len().min(b.len());
+    if n == 0 {
+        return f64::NAN;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+        .sum::<f64>()
+        / n as f64
+}
+
 /// Sizes the metrics need: the ego's rectangle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EgoShape {
@@ -227,6 +242,12 @@ impl EgoShape {
 }
 
 impl EpisodeMetrics {
+    /// Whether the trajectory had a relaxed QP: at an audited sample or in an accepted
+    /// integrator step (relaxed trial states of rejected steps do not count).
+    pub fn relaxed(&self) -> bool {
+        self.relaxed_samples > 0 || self.relaxed_steps > 0
+    }
+
     /// The metrics of `samples`, with the obstacles' rectangles at each sample from
     /// `obstacle_rects(t)`, the relaxation count from the integrator's right-hand side and the
     /// caller's step times.
@@ -287,10 +308,7 @@ impl SetMetrics {
             conser_std: var.sqrt(),
             safety: mins.iter().copied().fold(f64::INFINITY, f64::min),
             collisions: episodes.iter().filter(|e| e.collided).count(),
-            relaxed_episodes: episodes
-                .iter()
-                .filter(|e| e.relaxed_steps > 0 || e.relaxed_samples > 0)
-                .count(),
+            relaxed_episodes: episodes.iter().filter(|e| e.relaxed()).count(),
             bound_violations: episodes
                 .iter()
                 .filter(|e| e.max_bound_violation > 1e-9)
@@ -306,6 +324,14 @@ impl SetMetrics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_distance_between_paths_is_over_the_samples_both_have() {
+        let a = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]];
+        let b = [[0.0, 3.0], [1.0, 4.0]];
+        assert!((mean_distance(&a, &b) - 3.5).abs() < 1e-12);
+        assert!(mean_distance(&a, &[]).is_nan());
+    }
 
     #[wasm_bindgen_test::wasm_bindgen_test(unsupported = test)]
     fn quantiles_by_nearest_rank() {

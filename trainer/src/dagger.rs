@@ -26,7 +26,7 @@ use dcbf_core::barrier::Barrier;
 use dcbf_core::hocbf::BarrierMode;
 use dcbf_core::integrator::{Dopri5Options, Method};
 use dcbf_core::lidar::LidarConfig;
-use dcbf_core::metrics::EpisodeMetrics;
+use dcbf_core::metrics::{mean_distance, EpisodeMetrics};
 use dcbf_core::nmpc::NmpcConfig;
 use dcbf_core::policy::{Kind, Policy};
 use dcbf_core::prelude::CaseStudy;
@@ -221,19 +221,6 @@ fn roll_out(
             })
         })
         .collect()
-}
-
-/// Mean over the samples both paths have of the distance between them, m.
-fn mean_distance(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
-    let n = a.len().min(b.len());
-    if n == 0 {
-        return f64::NAN;
-    }
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
-        .sum::<f64>()
-        / n as f64
 }
 
 /// A round's record from its evaluation.
@@ -543,10 +530,7 @@ pub fn run(args: &DaggerArgs, out: &mut dyn Write) -> anyhow::Result<()> {
             figures: figures(&m),
             families: per_family(&m),
             deviation,
-            relaxed: m
-                .iter()
-                .filter(|e| e.relaxed_steps > 0 || e.relaxed_samples > 0)
-                .count(),
+            relaxed: m.iter().filter(|e| e.relaxed()).count(),
         })
     };
     let save = |h: &History| -> anyhow::Result<()> {
@@ -764,13 +748,5 @@ mod tests {
         let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
         assert!(svg.contains("<polyline"), "the rounds joined");
         let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    #[test]
-    fn the_distance_between_paths_is_over_the_samples_both_have() {
-        let a = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]];
-        let b = [[0.0, 3.0], [1.0, 4.0]];
-        assert!((mean_distance(&a, &b) - 3.5).abs() < 1e-12);
-        assert!(mean_distance(&a, &[]).is_nan());
     }
 }

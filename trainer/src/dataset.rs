@@ -132,6 +132,17 @@ impl EpisodeData {
         self.t.len()
     }
 
+    /// The control a training window or an open-loop period from row `k` starts with: the
+    /// episode's start control for `k = 0` (the expert's first period jumps from it to
+    /// `u[0]`), else `u[k]`, the control held over period `k`.
+    pub fn control_at(&self, k: usize) -> [f64; 2] {
+        if k == 0 {
+            self.u_start
+        } else {
+            [self.u[2 * k], self.u[2 * k + 1]]
+        }
+    }
+
     /// The safetensors bytes.
     pub fn to_safetensors(&self, rays: usize) -> anyhow::Result<Vec<u8>> {
         let s = self.steps();

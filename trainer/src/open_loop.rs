@@ -48,14 +48,9 @@ pub struct OpenLoop {
 fn period_scenario(cs: &CaseStudy, episode: &EpisodeData, k: usize) -> Scenario {
     let s = &episode.state[4 * k..4 * k + 4];
     let o = &episode.obstacle[3 * k..3 * k + 3];
-    let u = if k == 0 {
-        episode.u_start
-    } else {
-        [episode.u[2 * k], episode.u[2 * k + 1]]
-    };
     let start = Start {
         x: [s[0], s[1], s[2], s[3]],
-        u,
+        u: episode.control_at(k),
         obstacle: cs.obstacle(o[0], o[1], o[2]),
     };
     Scenario::new(start, k as u64)

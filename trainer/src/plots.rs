@@ -190,10 +190,7 @@ fn line_chart<DB: DrawingBackend>(
                         .map_err(perr)?;
                 }
                 chart
-                    .draw_series(LineSeries::new(
-                        finite(&c.points, p.log_y),
-                        color.stroke_width(2),
-                    ))
+                    .draw_series(LineSeries::new(points, color.stroke_width(2)))
                     .map_err(perr)?
                     .label(c.label.clone())
                     .legend(move |(x, y)| {

@@ -398,7 +398,8 @@ impl Figures {
         self.min_b_items = self.min_b_items.min(m.min_b_items);
         self.samples_below += o.below;
         self.episodes_below += usize::from(o.below > 0);
-        self.relaxed_episodes += usize::from(relaxed(m));
+        // Relaxed trial states of rejected steps are reported, not breaches.
+        self.relaxed_episodes += usize::from(m.relaxed());
         self.relaxed_samples += m.relaxed_samples;
         self.relaxed_steps += m.relaxed_steps;
         self.relaxed_evals += m.relaxed_evals;
@@ -520,12 +521,6 @@ impl Figures {
     }
 }
 
-/// A relaxation on the trajectory: at an audited sample or in an accepted integrator step.
-/// Relaxed trial states of rejected steps are reported, not breaches.
-fn relaxed(m: &EpisodeMetrics) -> bool {
-    m.relaxed_samples > 0 || m.relaxed_steps > 0
-}
-
 /// One episode that breached the guarantee, with what it takes to run it again.
 #[derive(Debug, Serialize)]
 struct Violation {
@@ -553,7 +548,7 @@ fn episode_breaches(o: &Outcome, footprint: bool) -> Vec<String> {
     if o.below > 0 {
         out.push(format!("{} samples below -1e-3 m²", o.below));
     }
-    if relaxed(m) {
+    if m.relaxed() {
         out.push(format!(
             "relaxed ({} samples, {} steps)",
             m.relaxed_samples, m.relaxed_steps

@@ -67,17 +67,12 @@ pub(super) fn read_run_csvs(dir: &Path, name: &str, count: usize) -> anyhow::Res
 
 /// Mean over rows present in both of the distance between the two positions, m.
 pub(super) fn mean_distance(a: &[Row], b: &[Row]) -> f64 {
-    let n = a.len().min(b.len());
-    if n == 0 {
-        return f64::NAN;
-    }
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| {
-            (p.values[col::PX] - q.values[col::PX]).hypot(p.values[col::PY] - q.values[col::PY])
-        })
-        .sum::<f64>()
-        / n as f64
+    let path = |rows: &[Row]| -> Vec<[f64; 2]> {
+        rows.iter()
+            .map(|r| [r.values[col::PX], r.values[col::PY]])
+            .collect()
+    };
+    dcbf_core::metrics::mean_distance(&path(a), &path(b))
 }
 
 /// The table rows of an evaluation folder, from its CSVs and `metrics.json` alone.

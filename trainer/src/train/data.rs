@@ -126,14 +126,7 @@ pub(super) fn gather(
     // so that the expert's first step away from it (a jump of the held control) is learned too.
     let u0: Vec<f64> = picks
         .iter()
-        .flat_map(|&(e, s, _)| {
-            let ep = episodes[e];
-            if s == 0 {
-                ep.u_start.to_vec()
-            } else {
-                ep.u[s * 2..s * 2 + 2].to_vec()
-            }
-        })
+        .flat_map(|&(e, s, _)| episodes[e].control_at(s))
         .collect();
     Ok(SeqBatch {
         periods,
