@@ -33,6 +33,19 @@ fn run_for(sim: &mut Simulation, seconds: f64) {
     }
 }
 
+/// With the driver on: the vehicle stopped 30 m ahead of the unfiltered car, the wheel let go
+/// and the throttle flat out for 8 s.
+fn drive_into_a_stopped_vehicle(sim: &mut Simulation) {
+    let p = sim.scene().read_cars()[CAR_NODE].pose;
+    sim.set_obstacle_speed(0.0).ok().unwrap();
+    sim.set_obstacle(p.px + 30.0 * p.theta.cos(), p.py + 30.0 * p.theta.sin())
+        .ok()
+        .unwrap();
+    sim.drive(0.0, 20.0).ok().unwrap();
+    sim.set_speed(20.0).ok().unwrap();
+    run_for(sim, 8.0);
+}
+
 #[wasm_bindgen_test(unsupported = test)]
 fn filters_and_reports_the_chain() {
     let mut f = SafetyFilter::new(0.0, 0.0, 10.0, 2.0).ok().unwrap();
@@ -251,14 +264,7 @@ fn in_footprint_mode_the_dcbf_car_never_touches_the_vehicle() {
     // into it, the filtered one never touches it.
     let mut sim = Simulation::new(&models, 2.0).ok().unwrap();
     sim.set_driver(true).ok().unwrap();
-    let p = sim.scene().read_cars()[CAR_NODE].pose;
-    sim.set_obstacle_speed(0.0).ok().unwrap();
-    sim.set_obstacle(p.px + 30.0 * p.theta.cos(), p.py + 30.0 * p.theta.sin())
-        .ok()
-        .unwrap();
-    sim.drive(0.0, 20.0).ok().unwrap();
-    sim.set_speed(20.0).ok().unwrap();
-    run_for(&mut sim, 8.0);
+    drive_into_a_stopped_vehicle(&mut sim);
     let cars = sim.scene().read_cars();
     assert!(cars[CAR_NODE].contacts.samples > 0, "{cars:?}");
     assert_eq!(cars[CAR_DCBF].contacts.samples, 0, "{cars:?}");
@@ -718,15 +724,7 @@ mod driver_and_knobs {
         // wheel let go and the throttle flat out for 8 s: the unfiltered car runs into the disk, the filtered one
         // never does.
         sim.restart().ok().unwrap();
-        let p = sim.scene().read_cars()[CAR_NODE].pose;
-        let (x, y, heading) = (p.px, p.py, p.theta);
-        sim.set_obstacle_speed(0.0).ok().unwrap();
-        sim.set_obstacle(x + 30.0 * heading.cos(), y + 30.0 * heading.sin())
-            .ok()
-            .unwrap();
-        sim.drive(0.0, 20.0).ok().unwrap();
-        sim.set_speed(20.0).ok().unwrap();
-        run_for(&mut sim, 8.0);
+        drive_into_a_stopped_vehicle(&mut sim);
         let t = tallies(&sim);
         assert_eq!(t.len(), 2);
         assert!(t[0].unsafe_samples > 0, "{t:?}");
